@@ -1,0 +1,52 @@
+"""nlinkbln: adaptive neural-network control of n-link manipulators with input deadzone and
+a barrier-Lyapunov constraint on the tracking error.
+
+Implements W. He, A. O. David, Z. Yin, C. Sun, "Neural Network Control of a Robotic
+Manipulator With Input Deadzone and Output Constraint", IEEE Trans. SMC: Systems, 46(6), 2016.
+"""
+
+from .barrier import LogBarrier, Quadratic
+from .controllers import Controller, GainWarning, ModelBased, OutputFeedback, PDGravity, StateFeedback
+from .deadzone import Deadzone, LinearDeadzone, NoDeadzone, NonlinearDeadzone
+from .disturbance import Disturbance
+from .exceptions import ConfigurationError, NlinkblnError, ResultFileError, RobotModelError
+from .observer import HighGainObserver
+from .plant import Plant
+from .rbf import RBFNetwork
+from .result import SimulationResult
+from .robot import RobotModel, load_robot
+from .simulate import simulate
+from .trajectory import FunctionReference, Quintic, Reference, Sinusoid
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ConfigurationError",
+    "Controller",
+    "Deadzone",
+    "Disturbance",
+    "FunctionReference",
+    "GainWarning",
+    "HighGainObserver",
+    "LinearDeadzone",
+    "LogBarrier",
+    "ModelBased",
+    "NlinkblnError",
+    "NoDeadzone",
+    "NonlinearDeadzone",
+    "OutputFeedback",
+    "PDGravity",
+    "Plant",
+    "Quadratic",
+    "Quintic",
+    "RBFNetwork",
+    "Reference",
+    "ResultFileError",
+    "RobotModel",
+    "SimulationResult",
+    "Sinusoid",
+    "StateFeedback",
+    "__version__",
+    "load_robot",
+    "simulate",
+]

@@ -1,0 +1,68 @@
+"""Validation helpers used in constructors (never in the integration loop)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .exceptions import ConfigurationError
+
+
+def per_joint(name: str, value: Any, n: int, *, positive: bool = False, nonneg: bool = False) -> np.ndarray:
+    """Broadcast a scalar or a length-n sequence to a float array of shape (n,)."""
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigurationError(f"{name} must be a number or a list of {n} numbers, got {value!r}") from None
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise ConfigurationError(
+            f"{name} has {a.size} entries but the robot has {n} joints; give one value or {n}"
+        )
+    finite(name, a)
+    if positive and np.any(a <= 0):
+        raise ConfigurationError(f"{name} must be > 0 on every joint, got {a.tolist()}")
+    if nonneg and np.any(a < 0):
+        raise ConfigurationError(f"{name} must be >= 0 on every joint, got {a.tolist()}")
+    return a
+
+
+def finite(name: str, a: Any) -> None:
+    """Reject NaN and infinities with a message naming the setting."""
+    if not np.all(np.isfinite(np.asarray(a, dtype=float))):
+        raise ConfigurationError(f"{name} must be finite, got {np.asarray(a).tolist()}")
+
+
+def positive_scalar(name: str, value: Any) -> float:
+    """A finite float > 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigurationError(f"{name} must be a number > 0, got {value!r}") from None
+    if not np.isfinite(v) or v <= 0:
+        raise ConfigurationError(f"{name} must be a finite number > 0, got {value!r}")
+    return v
+
+
+def gain_matrix(name: str, value: Any, n: int) -> np.ndarray:
+    """A scalar, a length-n diagonal or an (n, n) symmetric positive definite matrix."""
+    a = np.asarray(value, dtype=float)
+    if a.ndim <= 1:
+        return np.diag(per_joint(name, a, n, positive=True))
+    if a.shape != (n, n):
+        raise ConfigurationError(f"{name} must be a number, {n} numbers or an {n}x{n} matrix, got shape {a.shape}")
+    finite(name, a)
+    if not np.allclose(a, a.T) or np.linalg.eigvalsh(0.5 * (a + a.T)).min() <= 0:
+        raise ConfigurationError(f"{name} must be symmetric positive definite (K2 = K2^T > 0), got {a.tolist()}")
+    return a
+
+
+def as_tuple(value: Any) -> Any:
+    """Freeze lists (and arrays) into tuples so that frozen dataclasses stay hashable-ish."""
+    if isinstance(value, np.ndarray):
+        return tuple(as_tuple(v) for v in value.tolist()) if value.ndim else value.item()
+    if isinstance(value, (list, tuple)):
+        return tuple(as_tuple(v) for v in value)
+    return value

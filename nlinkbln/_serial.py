@@ -1,0 +1,63 @@
+"""Turning configuration dataclasses into plain dicts and back (for result files and TOML)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from .exceptions import ConfigurationError
+
+_REGISTRY: dict[str, type] = {}
+
+
+def register(cls: type) -> type:
+    """Class decorator: make a frozen config dataclass serializable by its class name."""
+    _REGISTRY[cls.__name__] = cls
+    return cls
+
+
+def to_plain(obj: Any) -> Any:
+    """A JSON/TOML-friendly copy: dataclasses -> {"type": name, fields...}, arrays -> lists."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        out: dict[str, Any] = {"type": type(obj).__name__}
+        for f in dataclasses.fields(obj):
+            if f.metadata.get("serialize", True):
+                out[f.name] = to_plain(getattr(obj, f.name))
+        return out
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, (list, tuple)):
+        return [to_plain(v) for v in obj]
+    if isinstance(obj, dict):
+        return {str(k): to_plain(v) for k, v in obj.items()}
+    return obj
+
+
+def from_plain(d: Any, *, where: str = "config") -> Any:
+    """Inverse of :func:`to_plain` for dicts that carry a registered ``type``."""
+    if isinstance(d, dict) and "type" in d:
+        name = d["type"]
+        cls = _REGISTRY.get(name)
+        if cls is None:
+            raise ConfigurationError(f"{where}: unknown type {name!r}; known: {', '.join(sorted(_REGISTRY))}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        kwargs = {}
+        for k, v in d.items():
+            if k == "type":
+                continue
+            if k not in names:
+                raise ConfigurationError(
+                    f"{where}: {name} has no setting {k!r}; its settings are {', '.join(sorted(names))}"
+                )
+            kwargs[k] = from_plain(v, where=f"{where}.{k}")
+        try:
+            return cls(**kwargs)
+        except TypeError as exc:
+            raise ConfigurationError(f"{where}: {exc}") from None
+    if isinstance(d, list):
+        return tuple(from_plain(v, where=where) for v in d)
+    return d

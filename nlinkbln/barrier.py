@@ -1,0 +1,90 @@
+"""Barrier functions on the tracking error e1: the log barrier of eq. (15) and the quadratic.
+
+The controllers use only :meth:`term` (dV1/de1), which enters eq. (25), (28) and (54); the
+unconstrained controllers of Figs. 11-14 are the same controllers with :class:`Quadratic`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ._checks import as_tuple, per_joint
+from ._serial import register
+from .exceptions import ConfigurationError
+
+__all__ = ["LogBarrier", "Quadratic"]
+
+
+@register
+@dataclass(frozen=True)
+class LogBarrier:
+    """V1 = 1/2 sum ln(b_i^2 / (b_i^2 - e1_i^2)), eq. (15); finite only for |e1_i| < b_i.
+
+    Attributes:
+        b: The bound on |e1_i| [rad or m], a number or one per joint, > 0.
+    """
+
+    b: Any = 0.005
+    constrained = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "b", as_tuple(self.b))
+        bb = np.asarray(self.b, dtype=float)
+        if np.any(~np.isfinite(bb)) or np.any(bb <= 0):
+            raise ConfigurationError(f"bound b must be > 0 on every joint, got {self.b!r}")
+
+    def bound(self, n: int) -> np.ndarray:
+        """b as an (n,) array."""
+        return per_joint("bound b", self.b, n, positive=True)
+
+    def value(self, e1: Any) -> np.ndarray:
+        """V1(e1); +inf outside the domain |e1_i| < b_i."""
+        e = np.asarray(e1, dtype=float)
+        b2 = self.bound(e.shape[-1]) ** 2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            v = 0.5 * np.log(b2 / (b2 - e * e))
+        v = np.where(np.abs(e) < np.sqrt(b2), v, np.inf)
+        return v.sum(axis=-1)
+
+    def term(self, e1: Any) -> np.ndarray:
+        """dV1/de1_i = e1_i / (b_i^2 - e1_i^2), the term of eq. (25), (28), (54)."""
+        e = np.asarray(e1, dtype=float)
+        b2 = self.bound(e.shape[-1]) ** 2
+        if np.any(np.abs(e) ** 2 >= b2):
+            raise ConfigurationError(f"e1 = {e.tolist()} is outside the barrier's domain |e1| < b = {np.sqrt(b2).tolist()}")
+        return e / (b2 - e * e)
+
+
+@register
+@dataclass(frozen=True)
+class Quadratic:
+    """V1 = 1/2 e1^T e1: no constraint. ``b`` is kept only to report violations and draw it.
+
+    Attributes:
+        b: The bound the results are judged against [rad or m] (not enforced).
+    """
+
+    b: Any = 0.005
+    constrained = False
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "b", as_tuple(self.b))
+        bb = np.asarray(self.b, dtype=float)
+        if np.any(~np.isfinite(bb)) or np.any(bb <= 0):
+            raise ConfigurationError(f"bound b must be > 0 on every joint, got {self.b!r}")
+
+    def bound(self, n: int) -> np.ndarray:
+        """b as an (n,) array."""
+        return per_joint("bound b", self.b, n, positive=True)
+
+    def value(self, e1: Any) -> np.ndarray:
+        """V1(e1) = 1/2 e1^T e1."""
+        e = np.asarray(e1, dtype=float)
+        return 0.5 * np.sum(e * e, axis=-1)
+
+    def term(self, e1: Any) -> np.ndarray:
+        """dV1/de1 = e1."""
+        return np.asarray(e1, dtype=float).copy()

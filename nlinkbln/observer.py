@@ -1,0 +1,130 @@
+"""The high-gain observer of Lemma 2 (eq. 4-6), as used in eq. (45)-(51).
+
+For one joint with measured x1 and order r >= 2:
+
+.. math:: \\epsilon\\dot\\pi_i = \\pi_{i+1}\\ (i < r),\\qquad
+          \\epsilon\\dot\\pi_r = -\\bar\\lambda_1\\pi_r - \\dots - \\bar\\lambda_{r-1}\\pi_2 - \\pi_1 + x_1
+
+and x1' is estimated as pi_2 / eps. (Eq. 47 prints +lambda_1; the minus sign of Lemma 2 is
+right, see READING.md.) The observer is linear in its own state, so a step with the input
+interpolated linearly over the step (first-order hold) is exact: :meth:`exact_step`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ._checks import as_tuple, positive_scalar
+from ._serial import register
+from .exceptions import ConfigurationError
+
+__all__ = ["HighGainObserver"]
+
+
+@register
+@dataclass(frozen=True)
+class HighGainObserver:
+    """High-gain observer of order ``len(lam) + 1`` per joint.
+
+    Attributes:
+        eps: The small constant epsilon [s] (paper: 0.0005).
+        lam: lambda_bar_1 .. lambda_bar_{r-1}; s^r + lam_1 s^(r-1) + ... + 1 must be Hurwitz.
+            The paper's "lambda = [4, 2]" is read as lambda_1 = 4 of the order-2 observer of
+            (46)-(47) (READING.md: poles near -7500 1/s).
+    """
+
+    eps: float = 0.0005
+    lam: Any = (4.0,)
+
+    def __post_init__(self) -> None:
+        positive_scalar("observer eps", self.eps)
+        object.__setattr__(self, "lam", as_tuple(np.atleast_1d(np.asarray(self.lam, dtype=float))))
+        lam = np.asarray(self.lam, dtype=float)
+        if lam.ndim != 1 or lam.size < 1 or not np.all(np.isfinite(lam)):
+            raise ConfigurationError(f"observer lam must hold r - 1 >= 1 finite numbers, got {self.lam!r}")
+        roots = np.roots(np.concatenate([[1.0], lam, [1.0]]))
+        if np.any(roots.real >= 0):
+            raise ConfigurationError(
+                f"observer lam = {list(lam)} gives s^{lam.size + 1} + ... + 1 with roots {np.round(roots, 3).tolist()}, "
+                "not Hurwitz; choose lam with all roots in the left half-plane (e.g. lam = [4])"
+            )
+
+    @property
+    def order(self) -> int:
+        """r, the number of states per joint."""
+        return len(self.lam) + 1
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A, B) of pi' = A pi + B x1 for one joint."""
+        r = self.order
+        A = np.zeros((r, r))
+        A[np.arange(r - 1), np.arange(1, r)] = 1.0
+        A[r - 1, 0] = -1.0
+        for j, lj in enumerate(self.lam):
+            A[r - 1, r - 1 - j] = -lj
+        B = np.zeros(r)
+        B[r - 1] = 1.0
+        return A / self.eps, B / self.eps
+
+    def poles(self) -> np.ndarray:
+        """Eigenvalues of A [1/s]."""
+        return np.linalg.eigvals(self.matrices()[0])
+
+    def max_rk4_step(self) -> float:
+        """Largest dt for which classic RK4 is stable on the observer (|dt lambda| < 2.78)."""
+        return 2.78 / float(np.max(np.abs(self.poles())))
+
+    def derivative(self, pi: Any, x1: Any) -> np.ndarray:
+        """pi' for pi of shape (n, r) and x1 of shape (n,)."""
+        A, B = self.matrices()
+        p = np.asarray(pi, dtype=float)
+        return p @ A.T + np.asarray(x1, dtype=float)[:, None] * B
+
+    def estimate(self, pi: Any) -> np.ndarray:
+        """x1' estimate pi_2 / eps, eq. (50), for pi of shape (n, r)."""
+        return np.asarray(pi, dtype=float)[:, 1] / self.eps
+
+    def initial_state(self, q0: Any) -> np.ndarray:
+        """pi(0) with pi_1 = q(0) and the rest 0, shape (n, r): no peaking when q(0) != 0.
+
+        For the paper case q(0) = 0, so this is the paper's pi(0) = 0.
+        """
+        q = np.asarray(q0, dtype=float)
+        p = np.zeros((q.size, self.order))
+        p[:, 0] = q
+        return p
+
+    def exact_step(self, pi: Any, x1_start: Any, x1_end: Any, dt: float) -> np.ndarray:
+        """pi after dt with x1 linear between x1_start and x1_end: exact, any dt > 0."""
+        dt = positive_scalar("dt", dt)
+        A, B = self.matrices()
+        r = self.order
+        # exp of [[A, B, 0], [0, 0, 1/dt], [0, 0, 0]] * dt gives the first-order-hold maps
+        Z = np.zeros((r + 2, r + 2))
+        Z[:r, :r] = A * dt
+        Z[:r, r] = B * dt
+        Z[r, r + 1] = 1.0
+        E = _expm(Z)
+        Phi, G0, G1 = E[:r, :r], E[:r, r], E[:r, r + 1]
+        p = np.asarray(pi, dtype=float)
+        u0 = np.asarray(x1_start, dtype=float)
+        du = np.asarray(x1_end, dtype=float) - u0
+        return p @ Phi.T + u0[:, None] * G0 + du[:, None] * G1
+
+
+def _expm(A: np.ndarray) -> np.ndarray:
+    """Matrix exponential by scaling and squaring with a degree-18 Taylor series."""
+    norm = np.linalg.norm(A, 1)
+    s = max(0, int(np.ceil(np.log2(norm / 0.25))) if norm > 0.25 else 0)
+    X = A / 2.0**s
+    E = np.eye(A.shape[0])
+    term = np.eye(A.shape[0])
+    for k in range(1, 19):
+        term = term @ X / k
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E

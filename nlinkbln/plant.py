@@ -1,0 +1,78 @@
+"""The simulated plant, eq. (1): M q'' + C q' + G + f_dis(t) = D(tau), plus URDF damping."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ._checks import per_joint
+from .deadzone import Deadzone, NonlinearDeadzone
+from .disturbance import Disturbance
+from .exceptions import ConfigurationError
+from .robot import RobotModel
+
+__all__ = ["Plant"]
+
+
+@dataclass(eq=False)
+class Plant:
+    """A robot driven through a deadzone and pushed by a disturbance.
+
+    .. math:: M(q)\\ddot q + C(q,\\dot q)\\dot q + G(q) + f_{dis}(t) = D(\\tau) - d \\odot \\dot q
+
+    Pinocchio's ABA ignores the URDF's ``<dynamics damping>``; the plant applies it as the
+    viscous term ``-d * dq`` (``damping=True``, the default), or not (``False``), or uses a
+    given per-joint array. URDF Coulomb friction is not applied (it is discontinuous at
+    dq = 0 and the paper's model has none). The paper arm has no damping, so eq. (1) is
+    simulated exactly.
+
+    Attributes:
+        robot: The :class:`RobotModel`.
+        deadzone: The input nonlinearity D (default: the paper's).
+        disturbance: f_dis (default: the paper's).
+        damping: True (the URDF's), False (none) or one value per joint [N m s/rad].
+    """
+
+    robot: RobotModel
+    deadzone: Deadzone = field(default_factory=NonlinearDeadzone)
+    disturbance: Disturbance = field(default_factory=Disturbance.paper)
+    damping: Any = True
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.deadzone, Deadzone):
+            raise ConfigurationError(f"deadzone must be a Deadzone (NonlinearDeadzone, LinearDeadzone, NoDeadzone), got {self.deadzone!r}")
+        if not isinstance(self.disturbance, Disturbance):
+            raise ConfigurationError(f"disturbance must be a Disturbance, got {self.disturbance!r}")
+        n = self.robot.n
+        if self.damping is True:
+            self.damping_vector = self.robot.damping.copy()
+        elif self.damping is False or self.damping is None:
+            self.damping_vector = np.zeros(n)
+        else:
+            self.damping_vector = per_joint("damping", self.damping, n, nonneg=True)
+        # validate per-joint lengths now, not in the loop
+        self.deadzone.params(n)
+        self.disturbance.params(n)
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return self.robot.n
+
+    def generalized_force(self, t: float, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """D(tau) - f_dis(t) - d * dq, the force ABA receives."""
+        return self.deadzone(np.asarray(tau, dtype=float)) - self.disturbance(t, self.n) - self.damping_vector * dq
+
+    def accel(self, t: float, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """q'' of eq. (1) for the commanded torque tau (before the deadzone)."""
+        return self.robot.forward_dynamics(q, dq, self.generalized_force(t, dq, tau))
+
+    def config(self) -> dict[str, Any]:
+        """Everything needed to rebuild the plant (robot spec included)."""
+        from ._serial import to_plain
+
+        damping = self.damping if isinstance(self.damping, bool) else np.asarray(self.damping).tolist()
+        return {**self.robot.spec(), "deadzone": to_plain(self.deadzone),
+                "disturbance": to_plain(self.disturbance), "damping": damping}

@@ -1,0 +1,214 @@
+"""Simulation results: the recorded arrays, the configuration, metrics, save and load."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field, fields
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .exceptions import ResultFileError
+
+__all__ = ["STATUSES", "SimulationResult", "package_versions"]
+
+STATUSES = ("completed", "constraint_violated", "diverged", "interrupted")
+_FORMAT = "nlinkbln-result-1"
+_ARRAYS = ("t", "q", "dq", "qd", "dqd", "e1", "e2", "tau", "dtau", "fdis", "dq_hat", "weight_norms", "bound", "z_final")
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of nlinkbln and the packages that shape a result."""
+    out = {}
+    for name in ("nlinkbln", "pin", "numpy", "numba", "example-robot-data-loaders"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+@dataclass(eq=False)
+class SimulationResult:
+    """One run, sampled every ``record_every`` steps.
+
+    Arrays have one row per sample: ``t`` (m,) [s]; ``q``, ``dq``, ``qd``, ``dqd`` (m, n);
+    ``e1 = q - q_d``, ``e2 = x2 - alpha`` (with the observer's x2 for output feedback);
+    ``tau`` the commanded torque, ``dtau`` = D(tau) the torque after the deadzone, ``fdis``
+    the disturbance, ``dq_hat`` the velocity the controller used (the observer estimate for
+    output feedback, dq otherwise); ``weight_norms`` (m, k) the Frobenius norms of the
+    networks' weights, named by ``weight_names``.
+
+    Attributes:
+        status: ``"completed"``, ``"constraint_violated"``, ``"diverged"`` or ``"interrupted"``.
+        t_end: Time the run stopped [s].
+        message: Why it stopped early ("" when completed).
+        config: The full configuration (robot, plant, controller, reference, dt, ...).
+        bound: The bound b (n,) on |e1|.
+        constrained: Whether the controller used the log barrier.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    qd: np.ndarray
+    dqd: np.ndarray
+    e1: np.ndarray
+    e2: np.ndarray
+    tau: np.ndarray
+    dtau: np.ndarray
+    fdis: np.ndarray
+    dq_hat: np.ndarray
+    weight_norms: np.ndarray
+    bound: np.ndarray
+    z_final: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    weight_names: list[str] = field(default_factory=list)
+    joint_names: list[str] = field(default_factory=list)
+    status: str = "completed"
+    t_end: float = 0.0
+    message: str = ""
+    constrained: bool = True
+    config: dict[str, Any] = field(default_factory=dict)
+    wall_seconds: float = 0.0
+    steps: int = 0
+    versions: dict[str, str] = field(default_factory=dict)
+
+    # ------------------------------------------------------------------ judging
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return int(self.q.shape[1])
+
+    @property
+    def completed(self) -> bool:
+        """True when the run reached its duration."""
+        return self.status == "completed"
+
+    def max_abs_e1(self) -> np.ndarray:
+        """max_t |e1_i(t)| per joint (n,)."""
+        return np.abs(self.e1).max(axis=0)
+
+    def rms_e1(self, after: float = 5.0) -> np.ndarray:
+        """RMS of e1 per joint over t >= after (n,); NaN where no sample is that late."""
+        sel = self.t >= after
+        if not np.any(sel):
+            return np.full(self.n, np.nan)
+        return np.sqrt(np.mean(self.e1[sel] ** 2, axis=0))
+
+    def violated(self) -> bool:
+        """True when |e1_i| >= b_i at any sample or the run stopped on the bound."""
+        return self.status == "constraint_violated" or bool(np.any(np.abs(self.e1) >= self.bound))
+
+    def first_violation_time(self) -> float | None:
+        """First sample time with |e1_i| >= b_i on some joint, or None."""
+        hit = np.any(np.abs(self.e1) >= self.bound, axis=1)
+        if np.any(hit):
+            return float(self.t[np.argmax(hit)])
+        return self.t_end if self.status == "constraint_violated" else None
+
+    def min_barrier_margin(self) -> np.ndarray:
+        """min_t (b_i - |e1_i|) per joint (n,); negative where the bound was crossed."""
+        return (self.bound - np.abs(self.e1)).min(axis=0)
+
+    def max_abs_tau(self) -> np.ndarray:
+        """max_t |tau_i| per joint (n,) [N m]."""
+        return np.abs(self.tau).max(axis=0)
+
+    def control_energy(self) -> np.ndarray:
+        """integral tau_i^2 dt per joint (n,) [N^2 m^2 s] (trapezoid on the samples)."""
+        if self.t.size < 2:
+            return np.zeros(self.n)
+        y = self.tau**2
+        return np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(self.t)[:, None], axis=0)
+
+    def summary(self) -> dict[str, Any]:
+        """The metrics as a JSON-friendly dict (what ``summary.json`` holds)."""
+        fv = self.first_violation_time()
+        return {
+            "status": self.status,
+            "message": self.message,
+            "t_end": self.t_end,
+            "controller": self.config.get("controller", {}).get("type"),
+            "constrained": self.constrained,
+            "joint_names": list(self.joint_names),
+            "bound": self.bound.tolist(),
+            "max_abs_e1": self.max_abs_e1().tolist(),
+            "rms_e1": _nan_to_none(self.rms_e1()),
+            "violated": self.violated(),
+            "first_violation_time": fv,
+            "min_barrier_margin": self.min_barrier_margin().tolist(),
+            "max_abs_tau": self.max_abs_tau().tolist(),
+            "control_energy": self.control_energy().tolist(),
+            "duration": self.config.get("duration"),
+            "dt": self.config.get("dt"),
+            "wall_seconds": self.wall_seconds,
+            "steps": self.steps,
+            "us_per_step": 1e6 * self.wall_seconds / self.steps if self.steps else None,
+        }
+
+    # ------------------------------------------------------------ save / load
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write a ``.npz`` holding every array plus a JSON document (config, metrics, versions).
+
+        The file is written to a temporary name beside the target and renamed, so an
+        interrupted save never leaves a half-written result.
+        """
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_suffix(".npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        meta = {
+            "format": _FORMAT,
+            "status": self.status, "t_end": self.t_end, "message": self.message,
+            "constrained": self.constrained, "weight_names": self.weight_names,
+            "joint_names": self.joint_names, "config": self.config,
+            "wall_seconds": self.wall_seconds, "steps": self.steps, "versions": self.versions,
+            "metrics": self.summary(),
+        }
+        arrays = {name: np.asarray(getattr(self, name)) for name in _ARRAYS}
+        arrays["meta_json"] = np.array(json.dumps(meta, allow_nan=True))
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> SimulationResult:
+        """Read a result written by :meth:`save`.
+
+        Raises:
+            ResultFileError: Missing file, or not an nlinkbln result.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise ResultFileError(f"result file {str(path)!r} does not exist; give the result.npz a run wrote")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "meta_json" not in z.files:
+                    raise ResultFileError(f"{path} is an .npz file but not an nlinkbln result (no meta_json)")
+                meta = json.loads(str(z["meta_json"]))
+                arrays = {name: z[name] for name in _ARRAYS if name in z.files}
+        except (OSError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+            raise ResultFileError(f"{path} is not a readable nlinkbln result ({type(exc).__name__}: {exc})") from None
+        if meta.get("format") != _FORMAT:
+            raise ResultFileError(f"{path}: unknown result format {meta.get('format')!r}, expected {_FORMAT!r}")
+        missing = [n for n in _ARRAYS if n not in arrays]
+        if missing:
+            raise ResultFileError(f"{path}: result is missing arrays {missing}")
+        kw = {f.name: meta[f.name] for f in fields(cls) if f.name in meta and f.name not in _ARRAYS}
+        return cls(**arrays, **kw)
+
+
+def _nan_to_none(a: np.ndarray) -> list[float | None]:
+    return [None if not np.isfinite(v) else float(v) for v in a]
+

@@ -1,0 +1,407 @@
+"""Robot models from URDF through Pinocchio: M, C, G, forward and inverse dynamics.
+
+A :class:`RobotModel` works in *joint coordinates*: one number per actuated joint, so
+``q`` and ``dq`` are both in R^n. Pinocchio stores a continuous joint as (cos, sin); the
+conversion stays inside this module (:meth:`RobotModel.to_pinocchio`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from .exceptions import RobotModelError
+
+__all__ = [
+    "BUILTIN_ROBOTS",
+    "JointInfo",
+    "RobotModel",
+    "builtin_urdf_dir",
+    "example_robot_names",
+    "load_robot",
+]
+
+#: Joint kinds nlinkbln supports, by Pinocchio short name prefix.
+_REVOLUTE = ("JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned")
+_CONTINUOUS = ("JointModelRUBX", "JointModelRUBY", "JointModelRUBZ", "JointModelRevoluteUnboundedUnaligned")
+_PRISMATIC = ("JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned")
+
+
+def builtin_urdf_dir() -> Path:
+    """The folder holding the built-in URDF files (the repository's ``urdf/``)."""
+    return Path(__file__).resolve().parent.parent / "urdf"
+
+
+#: Built-in robots: name -> URDF file name in :func:`builtin_urdf_dir`.
+BUILTIN_ROBOTS: dict[str, str] = {"paper-2dof": "paper_2dof.urdf"}
+
+
+@dataclass(frozen=True)
+class JointInfo:
+    """One actuated joint as nlinkbln sees it.
+
+    Attributes:
+        name: URDF joint name.
+        kind: ``"revolute"``, ``"continuous"`` or ``"prismatic"``.
+        lower: Lower position limit [rad or m]; ``-inf`` for continuous joints.
+        upper: Upper position limit [rad or m]; ``inf`` for continuous joints.
+        velocity_limit: [rad/s or m/s].
+        effort_limit: [N m or N].
+        damping: Viscous damping from the URDF ``<dynamics>`` tag [N m s/rad or N s/m].
+        friction: Coulomb friction from the URDF ``<dynamics>`` tag [N m or N].
+        child_mass: Mass of the body this joint moves [kg].
+    """
+
+    name: str
+    kind: str
+    lower: float
+    upper: float
+    velocity_limit: float
+    effort_limit: float
+    damping: float
+    friction: float
+    child_mass: float
+
+
+@dataclass(eq=False)
+class RobotModel:
+    """A fixed-base robot with n one-DoF joints, backed by a Pinocchio model.
+
+    Build it with :func:`load_robot` or the ``from_*`` constructors rather than directly.
+
+    Attributes:
+        model: The Pinocchio model (after locking joints).
+        source: How the robot was named (built-in name, example-robot-data name, or path).
+        urdf_path: The URDF file it came from.
+        package_dirs: Folders searched for ``package://`` mesh paths.
+        locked_joints: Joints frozen with Pinocchio's reduced model, name -> position.
+    """
+
+    model: Any
+    source: str
+    urdf_path: Path
+    package_dirs: tuple[str, ...] = ()
+    locked_joints: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.data = self.model.createData()
+        self.joints: tuple[JointInfo, ...] = tuple(self._joint_infos())
+        self.n = len(self.joints)
+        if self.n == 0:
+            raise RobotModelError(
+                f"{self.urdf_path}: no actuated joint left"
+                + (f" after locking {sorted(self.locked_joints)}" if self.locked_joints else "")
+                + "; nlinkbln needs at least one revolute, continuous or prismatic joint"
+            )
+        self._continuous = np.array([j.kind == "continuous" for j in self.joints])
+        self._idx_q = np.array([self.model.joints[i].idx_q for i in range(1, self.model.njoints)])
+        self.joint_names = tuple(j.name for j in self.joints)
+
+    # ------------------------------------------------------------------ building
+    @classmethod
+    def from_urdf(
+        cls,
+        path: str | os.PathLike[str],
+        *,
+        locked_joints: Sequence[str] | Mapping[str, float] = (),
+        package_dirs: Sequence[str] = (),
+        source: str | None = None,
+    ) -> RobotModel:
+        """Load a fixed-base robot from a URDF file.
+
+        Args:
+            path: URDF file. Meshes are resolved relative to it and through ``package://``.
+            locked_joints: Joint names to freeze at 0 (or their limit's midpoint when 0 is
+                outside the limits), or a mapping name -> position.
+            package_dirs: Extra folders for ``package://`` paths.
+            source: How the user named the robot (kept for saved results).
+
+        Raises:
+            RobotModelError: Missing or malformed file, unsupported joint, unknown locked joint.
+        """
+        urdf = Path(path).expanduser()
+        if not urdf.is_file():
+            raise RobotModelError(
+                f"URDF file {str(urdf)!r} does not exist; give a path to a .urdf file, "
+                f"a built-in name ({', '.join(BUILTIN_ROBOTS)}) or an example-robot-data name"
+            )
+        _check_urdf_xml(urdf)
+        try:
+            model = pin.buildModelFromUrdf(str(urdf))
+        except Exception as exc:  # pinocchio raises bare ValueError/RuntimeError
+            raise RobotModelError(f"{urdf}: Pinocchio could not read it: {_one_line(exc)}") from None
+        _check_joint_kinds(model, urdf)
+        dirs = tuple(package_dirs) or _default_package_dirs(urdf)
+        locked = _resolve_locked(model, locked_joints, urdf)
+        if locked:
+            ids = [model.getJointId(name) for name in locked]
+            q_ref = pin.neutral(model)
+            for name, value in locked.items():
+                jid = model.getJointId(name)
+                q_ref[model.joints[jid].idx_q] = value
+            model = pin.buildReducedModel(model, ids, q_ref)
+        return cls(model=model, source=source or str(urdf), urdf_path=urdf.resolve(),
+                   package_dirs=dirs, locked_joints=locked)
+
+    @classmethod
+    def builtin(cls, name: str, *, locked_joints: Sequence[str] | Mapping[str, float] = ()) -> RobotModel:
+        """Load a built-in robot by name (see :data:`BUILTIN_ROBOTS`)."""
+        if name not in BUILTIN_ROBOTS:
+            raise RobotModelError(f"unknown built-in robot {name!r}; known: {', '.join(BUILTIN_ROBOTS)}")
+        return cls.from_urdf(builtin_urdf_dir() / BUILTIN_ROBOTS[name], locked_joints=locked_joints, source=name)
+
+    @classmethod
+    def from_example_robot_data(
+        cls, name: str, *, locked_joints: Sequence[str] | Mapping[str, float] = ()
+    ) -> RobotModel:
+        """Load a fixed-base robot of the example-robot-data package by its loader name."""
+        urdf, dirs = _example_robot_urdf(name)
+        return cls.from_urdf(urdf, locked_joints=locked_joints, package_dirs=dirs, source=name)
+
+    # --------------------------------------------------------------- coordinates
+    def to_pinocchio(self, q: np.ndarray) -> np.ndarray:
+        """Joint coordinates (n,) -> Pinocchio configuration (nq,)."""
+        q = np.asarray(q, dtype=float)
+        if self.model.nq == self.n:
+            return q.copy()
+        out = np.empty(self.model.nq)
+        for k in range(self.n):
+            i = self._idx_q[k]
+            if self._continuous[k]:
+                out[i], out[i + 1] = math.cos(q[k]), math.sin(q[k])
+            else:
+                out[i] = q[k]
+        return out
+
+    def from_pinocchio(self, q_pin: np.ndarray) -> np.ndarray:
+        """Pinocchio configuration (nq,) -> joint coordinates (n,)."""
+        out = np.empty(self.n)
+        for k in range(self.n):
+            i = self._idx_q[k]
+            out[k] = math.atan2(q_pin[i + 1], q_pin[i]) if self._continuous[k] else q_pin[i]
+        return out
+
+    def _check(self, name: str, v: Any) -> np.ndarray:
+        a = np.asarray(v, dtype=float)
+        if a.shape != (self.n,):
+            raise RobotModelError(f"{name} must have shape ({self.n},) for {self.source}, got {a.shape}")
+        return a
+
+    # ------------------------------------------------------------------ dynamics
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Joint-space inertia matrix M(q) [kg m^2], symmetric positive definite (CRBA)."""
+        M = pin.crba(self.model, self.data, self.to_pinocchio(self._check("q", q)))
+        return np.triu(M) + np.triu(M, 1).T
+
+    def coriolis_matrix(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """Coriolis/centrifugal matrix C(q, dq), the Christoffel form (M' - 2C skew)."""
+        qp = self.to_pinocchio(self._check("q", q))
+        return pin.computeCoriolisMatrix(self.model, self.data, qp, self._check("dq", dq)).copy()
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """Generalized gravity G(q) [N m or N]."""
+        return pin.computeGeneralizedGravity(self.model, self.data, self.to_pinocchio(self._check("q", q))).copy()
+
+    def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Joint accelerations q'' = M^-1 (tau - C dq - G) (ABA). No damping: see :class:`Plant`."""
+        qp = self.to_pinocchio(self._check("q", q))
+        return pin.aba(self.model, self.data, qp, self._check("dq", dq), self._check("tau", tau)).copy()
+
+    def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
+        """Joint torques M q'' + C dq + G (RNEA)."""
+        qp = self.to_pinocchio(self._check("q", q))
+        return pin.rnea(self.model, self.data, qp, self._check("dq", dq), self._check("ddq", ddq)).copy()
+
+    # --------------------------------------------------------------------- info
+    @property
+    def lower_limits(self) -> np.ndarray:
+        """Lower position limits (n,) [rad or m]."""
+        return np.array([j.lower for j in self.joints])
+
+    @property
+    def upper_limits(self) -> np.ndarray:
+        """Upper position limits (n,) [rad or m]."""
+        return np.array([j.upper for j in self.joints])
+
+    @property
+    def damping(self) -> np.ndarray:
+        """Viscous joint damping (n,) from the URDF."""
+        return np.array([j.damping for j in self.joints])
+
+    @property
+    def effort_limits(self) -> np.ndarray:
+        """Effort limits (n,) from the URDF."""
+        return np.array([j.effort_limit for j in self.joints])
+
+    def spec(self) -> dict[str, Any]:
+        """What :func:`load_robot` needs to load this robot again."""
+        return {"robot": self.source, "locked_joints": dict(self.locked_joints)}
+
+    def describe(self) -> str:
+        """A human-readable table of the joints (what ``nlinkbln info`` prints)."""
+        lines = [f"{self.source}: {self.n} actuated joints (URDF {self.urdf_path})"]
+        if self.locked_joints:
+            lines.append("locked: " + ", ".join(f"{k}={v:g}" for k, v in self.locked_joints.items()))
+        lines.append(f"{'joint':<24}{'type':<12}{'lower':>9}{'upper':>9}{'vel':>8}{'effort':>9}{'damping':>9}{'mass kg':>9}")
+        for j in self.joints:
+            lines.append(
+                f"{j.name:<24}{j.kind:<12}{j.lower:>9.3g}{j.upper:>9.3g}{j.velocity_limit:>8.3g}"
+                f"{j.effort_limit:>9.3g}{j.damping:>9.3g}{j.child_mass:>9.3g}"
+            )
+        total = sum(self.model.inertias[i].mass for i in range(1, self.model.njoints))
+        lines.append(f"total moving mass {total:.3f} kg, gravity {tuple(float(g) for g in self.model.gravity.linear)} m/s^2")
+        return "\n".join(lines)
+
+    def _joint_infos(self) -> list[JointInfo]:
+        m = self.model
+        out = []
+        for jid in range(1, m.njoints):
+            jm = m.joints[jid]
+            short = jm.shortname()
+            iq, iv = jm.idx_q, jm.idx_v
+            if short in _CONTINUOUS:
+                kind, lo, hi = "continuous", -math.inf, math.inf
+            else:
+                kind = "prismatic" if short in _PRISMATIC else "revolute"
+                lo, hi = float(m.lowerPositionLimit[iq]), float(m.upperPositionLimit[iq])
+            out.append(JointInfo(
+                name=m.names[jid], kind=kind, lower=lo, upper=hi,
+                velocity_limit=float(m.velocityLimit[iv]), effort_limit=float(m.effortLimit[iv]),
+                damping=float(m.damping[iv]), friction=float(m.friction[iv]),
+                child_mass=float(m.inertias[jid].mass),
+            ))
+        return out
+
+
+# ---------------------------------------------------------------------- loading
+def example_robot_names(*, fixed_base_only: bool = True) -> list[str]:
+    """Names of the example-robot-data robots (by default only the fixed-base ones)."""
+    try:
+        from example_robot_data.robots_loader import ROBOTS
+    except ImportError:  # pragma: no cover - a dependency
+        return []
+    return sorted(
+        name for name, loader in ROBOTS.items()
+        if getattr(loader, "urdf_filename", "") and not (fixed_base_only and loader.free_flyer)
+    )
+
+
+def _example_robot_urdf(name: str) -> tuple[Path, tuple[str, ...]]:
+    from example_robot_data.robots_loader import ROBOTS
+    from example_robot_data.utils import getModelPath
+
+    loader = ROBOTS.get(name)
+    if loader is None:
+        raise RobotModelError(
+            f"unknown robot {name!r}: not a built-in ({', '.join(BUILTIN_ROBOTS)}), not an "
+            f"example-robot-data name (fixed-base ones: {', '.join(example_robot_names())}), "
+            "and no such URDF file"
+        )
+    if loader.free_flyer:
+        raise RobotModelError(
+            f"example-robot-data robot {name!r} has a floating base; nlinkbln controls fixed-base "
+            f"manipulators (try one of: {', '.join(example_robot_names())})"
+        )
+    if not loader.urdf_filename:
+        raise RobotModelError(f"example-robot-data robot {name!r} ships no URDF (only SDF)")
+    rel = os.path.join(loader.path, loader.urdf_subpath, loader.urdf_filename)
+    try:
+        root = getModelPath(rel)
+    except OSError:
+        raise RobotModelError(f"example-robot-data robot {name!r}: its file {rel} is not installed") from None
+    return Path(root, rel), (str(Path(root, "../..").resolve()), str(Path(root).resolve()))
+
+
+def load_robot(spec: str | os.PathLike[str], *, locked_joints: Sequence[str] | Mapping[str, float] = ()) -> RobotModel:
+    """Load a robot by built-in name, example-robot-data name or URDF path.
+
+    Args:
+        spec: ``"paper-2dof"``, an example-robot-data name such as ``"ur5"`` or ``"panda"``,
+            or a path to a URDF file.
+        locked_joints: Joints to freeze (names, or name -> position), e.g. Panda's fingers.
+
+    Returns:
+        The :class:`RobotModel`.
+
+    Raises:
+        RobotModelError: With the file or joint named, for every way loading can fail.
+
+    Example:
+        >>> robot = load_robot("panda", locked_joints=["panda_finger_joint1", "panda_finger_joint2"])
+        >>> robot.n
+        7
+    """
+    s = os.fspath(spec)
+    if s in BUILTIN_ROBOTS:
+        return RobotModel.builtin(s, locked_joints=locked_joints)
+    if s.lower().endswith((".urdf", ".xml")) or os.sep in s or Path(s).is_file():
+        return RobotModel.from_urdf(s, locked_joints=locked_joints)
+    return RobotModel.from_example_robot_data(s, locked_joints=locked_joints)
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _check_urdf_xml(urdf: Path) -> None:
+    """Reject malformed XML and joints nlinkbln cannot control, naming file and joint."""
+    try:
+        root = ET.parse(urdf).getroot()
+    except ET.ParseError as exc:
+        raise RobotModelError(f"{urdf}: malformed URDF (XML error: {exc})") from None
+    except OSError as exc:
+        raise RobotModelError(f"{urdf}: cannot be read ({exc.strerror})") from None
+    if root.tag != "robot":
+        raise RobotModelError(f"{urdf}: not a URDF (root element <{root.tag}>, expected <robot>)")
+    for joint in root.findall("joint"):
+        jtype = joint.get("type", "")
+        name = joint.get("name", "?")
+        if jtype in ("floating", "planar"):
+            raise RobotModelError(
+                f"{urdf}: joint {name!r} is {jtype} (multi-DoF); nlinkbln supports revolute, "
+                "continuous and prismatic joints (fixed joints are merged)"
+            )
+        if jtype not in ("revolute", "continuous", "prismatic", "fixed"):
+            raise RobotModelError(f"{urdf}: joint {name!r} has unsupported type {jtype!r}")
+
+
+def _check_joint_kinds(model: Any, urdf: Path) -> None:
+    for jid in range(1, model.njoints):
+        short = model.joints[jid].shortname()
+        if short not in _REVOLUTE + _CONTINUOUS + _PRISMATIC or model.joints[jid].nv != 1:
+            raise RobotModelError(
+                f"{urdf}: joint {model.names[jid]!r} ({short}) is not a one-DoF revolute, "
+                "continuous or prismatic joint"
+            )
+
+
+def _default_package_dirs(urdf: Path) -> tuple[str, ...]:
+    """``package://name/...`` is looked up in the ancestors of the URDF's folder."""
+    return tuple(str(p) for p in list(urdf.resolve().parents)[:4])
+
+
+def _resolve_locked(model: Any, locked: Sequence[str] | Mapping[str, float], urdf: Path) -> dict[str, float]:
+    if isinstance(locked, str):
+        locked = [locked]
+    items = locked.items() if isinstance(locked, Mapping) else ((name, None) for name in locked)
+    out: dict[str, float] = {}
+    known = [model.names[j] for j in range(1, model.njoints)]
+    for name, value in items:
+        if name not in known:
+            raise RobotModelError(f"{urdf}: cannot lock joint {name!r}: no such joint (joints: {', '.join(known)})")
+        jm = model.joints[model.getJointId(name)]
+        if jm.nq != 1:
+            raise RobotModelError(f"{urdf}: cannot lock continuous joint {name!r}; lock revolute or prismatic joints")
+        if value is None:
+            lo, hi = model.lowerPositionLimit[jm.idx_q], model.upperPositionLimit[jm.idx_q]
+            value = 0.0 if lo <= 0.0 <= hi else 0.5 * (lo + hi)
+        out[name] = float(value)
+    return out
