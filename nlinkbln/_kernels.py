@@ -22,15 +22,16 @@ from numba import njit
 # ---- integer slots of ix --------------------------------------------------------------
 I_N, I_NQ, I_NZ, I_N1, I_N2, I_D1, I_D2 = 0, 1, 2, 3, 4, 5, 6
 I_PERJOINT, I_OUTFB, I_CONSTR, I_DZKIND, I_REFKIND, I_OBSR = 7, 8, 9, 10, 11, 12
-I_NREF, I_NNOISE, I_NHUMP, I_MODE, I_FFDIS, I_TAUF = 13, 14, 15, 16, 17, 18
+I_NREF, I_NNOISE, I_NHUMP, I_MODE, I_FFDIS, I_TAUF, I_U1, I_U2 = 13, 14, 15, 16, 17, 18, 19, 48
 # offsets into fp
 F_K1, F_K2, F_B, F_C1, F_ETA1, F_SC1, F_G1, F_SIG1 = 20, 21, 22, 23, 24, 25, 26, 27
 F_C2, F_ETA2, F_SC2, F_G2, F_SIG2, F_EPS, F_LAM = 28, 29, 30, 31, 32, 33, 34
 F_DZ, F_DIS, F_NOISEDT, F_NOISE, F_REF, F_DAMP, F_HUMP, F_TAUF = 35, 36, 37, 38, 39, 40, 41, 42
+F_FV1, F_FD1, F_FI1, F_FV2, F_FD2, F_FI2 = 43, 44, 45, 46, 47, 61
 # offsets into w
 W_Y0, W_YS, W_K, W_QP, W_U, W_TAUH, W_AUX, W_REF, W_S, W_X, W_T = 50, 51, 52, 53, 54, 55, 56, 57, 58, 59, 49
-I_QMAP = 60  # 2n ints from here: idx_q of each joint, then 1 if continuous
-IX_SIZE = 60
+I_QMAP = 62  # 2n ints from here: idx_q of each joint, then 1 if continuous
+IX_SIZE = 62
 
 # AUX rows (each n long): what a record holds besides the state
 A_TAU, A_DTAU, A_E1, A_E2, A_QD, A_DQD, A_X2, A_FDIS, A_BAR = range(9)
@@ -56,7 +57,7 @@ DIVERGENCE_DQ = 1e6
 
 
 # ---- deadzone, eq. (2), (85)-(86) -------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def dz_eval(kind, br, bl, mr, ml, tau):
     """D(tau) for one joint."""
     if kind == DZ_NONE:
@@ -73,7 +74,7 @@ def dz_eval(kind, br, bl, mr, ml, tau):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _paper_right(br, tau):
     return 2.0 * (tau - br) * (math.sin(tau) + 1.0)
 
@@ -157,7 +158,7 @@ def dz_inverse(kind, br, bl, mr, ml, humps, u):
 
 
 # ---- disturbance ------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def disturbance(fp, ix, t, i, n):
     """f_dis_i(t) = A (1 - exp(-r t)) sin(w t) + held Gaussian noise sample."""
     o = ix[F_DIS]
@@ -173,9 +174,9 @@ def disturbance(fp, ix, t, i, n):
 
 
 # ---- references ---------------------------------------------------------------------------
-@njit(cache=True)
-def reference(fp, ix, w, t, qd, dqd, ddqd):
-    """q_d, q_d', q_d'' at time t into the three output arrays."""
+@njit(cache=True, inline="always")
+def reference(fp, ix, w, t, oqd, odqd, oddqd):
+    """q_d, q_d', q_d'' at time t into w at offsets oqd, odqd, oddqd (n entries each)."""
     n = ix[I_N]
     kind = ix[I_REFKIND]
     o = ix[F_REF]
@@ -183,49 +184,41 @@ def reference(fp, ix, w, t, qd, dqd, ddqd):
         for i in range(n):
             off, amp, om, ph = fp[o + i], fp[o + n + i], fp[o + 2 * n + i], fp[o + 3 * n + i]
             s, c = math.sin(om * t + ph), math.cos(om * t + ph)
-            qd[i] = off + amp * s
-            dqd[i] = amp * om * c
-            ddqd[i] = -amp * om * om * s
+            w[oqd + i] = off + amp * s
+            w[odqd + i] = amp * om * c
+            w[oddqd + i] = -amp * om * om * s
     elif kind == REF_QUINTIC:
         m = ix[I_NREF]
         cols = n + 1
-        if t <= fp[o]:
-            for i in range(n):
-                qd[i] = fp[o + 1 + i]
-                dqd[i] = 0.0
-                ddqd[i] = 0.0
-            return
-        if t >= fp[o + (m - 1) * cols]:
-            for i in range(n):
-                qd[i] = fp[o + (m - 1) * cols + 1 + i]
-                dqd[i] = 0.0
-                ddqd[i] = 0.0
-            return
         j = 0
-        while fp[o + (j + 1) * cols] < t:
-            j += 1
-        t0, t1 = fp[o + j * cols], fp[o + (j + 1) * cols]
-        h = t1 - t0
-        s = (t - t0) / h
+        if t <= fp[o]:
+            s = 0.0
+        elif t >= fp[o + (m - 1) * cols]:
+            j, s = m - 2, 1.0
+        else:
+            while fp[o + (j + 1) * cols] < t:
+                j += 1
+            s = (t - fp[o + j * cols]) / (fp[o + (j + 1) * cols] - fp[o + j * cols])
+        h = fp[o + (j + 1) * cols] - fp[o + j * cols]
         p = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
         dp = 30.0 * s * s * (1.0 - 2.0 * s + s * s) / h
         ddp = (60.0 * s - 180.0 * s * s + 120.0 * s * s * s) / (h * h)
         for i in range(n):
             a = fp[o + j * cols + 1 + i]
             d = fp[o + (j + 1) * cols + 1 + i] - a
-            qd[i] = a + d * p
-            dqd[i] = d * dp
-            ddqd[i] = d * ddp
+            w[oqd + i] = a + d * p
+            w[odqd + i] = d * dp
+            w[oddqd + i] = d * ddp
     else:
         r = ix[W_REF]
         for i in range(n):
-            qd[i] = w[r + i]
-            dqd[i] = w[r + n + i]
-            ddqd[i] = w[r + 2 * n + i]
+            w[oqd + i] = w[r + i]
+            w[odqd + i] = w[r + n + i]
+            w[oddqd + i] = w[r + 2 * n + i]
 
 
 # ---- RK4 bookkeeping ---------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def stage_state(s, dt, w, ix, ddq_prev):
     """Store the previous stage's q'' and form stage s's state and Pinocchio configuration."""
     n = ix[I_N]
@@ -255,7 +248,7 @@ def stage_state(s, dt, w, ix, ddq_prev):
         w[ks + i] = w[ys + n + i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def rk4_finish(dt, w, ix, ddq_last):
     """Complete the step: y0 += dt/6 (k1 + 2 k2 + 2 k3 + k4); hold the stage-0 torque."""
     n = ix[I_N]
@@ -280,43 +273,69 @@ def rk4_finish(dt, w, ix, ddq_last):
     return NONFINITE if bad else OK
 
 
+@njit(cache=True, inline="always")
+def _finish_then(s, dt, w, ix, ddq_prev):
+    """s == 4: complete the previous step with its last q'' and start the next at stage 0."""
+    if s == 4:
+        return rk4_finish(dt, w, ix, ddq_prev), 0
+    return OK, s
+
+
 # ---- shared controller pieces -------------------------------------------------------------
-@njit(cache=True)
-def _errors(fp, ix, w, t, q, x2, qd, dqd, ddqd, e1, alpha, dalpha, e2, bar):
-    """eq. (12), (13), (17), alpha' (READING.md) and the barrier term; returns a status flag."""
+@njit(cache=True, inline="always")
+def _row(ix, row):
+    """Offset of scratch row ``row`` (n entries) in w."""
+    return ix[W_T] + row * ix[I_N]
+
+
+@njit(cache=True, inline="always")
+def _errors(fp, ix, w, t, oq, ox2):
+    """eq. (12), (13), (17), alpha' (READING.md) and the barrier term into the scratch rows.
+
+    ``oq``, ``ox2``: offsets of q and of the velocity the controller uses. Returns a flag.
+    """
     n = ix[I_N]
-    reference(fp, ix, w, t, qd, dqd, ddqd)
+    oqd, odqd, oddqd = _row(ix, A_QD), _row(ix, A_DQD), _row(ix, T_DDQD)
+    oe1, oe2, obar, oal, odal = _row(ix, A_E1), _row(ix, A_E2), _row(ix, A_BAR), _row(ix, T_AL), _row(ix, T_DAL)
+    reference(fp, ix, w, t, oqd, odqd, oddqd)
     k1, b = ix[F_K1], ix[F_B]
+    constr = ix[I_CONSTR]
     flag = OK
     for i in range(n):
-        e1[i] = q[i] - qd[i]
-        alpha[i] = -(fp[k1 + i] * e1[i] - dqd[i])
-        dalpha[i] = -fp[k1 + i] * (x2[i] - dqd[i]) + ddqd[i]
-        e2[i] = x2[i] - alpha[i]
-        if ix[I_CONSTR] == 1:
-            bb = fp[b + i] * fp[b + i]
-            den = bb - e1[i] * e1[i]
+        e1 = w[oq + i] - w[oqd + i]
+        al = -(fp[k1 + i] * e1 - w[odqd + i])
+        w[oe1 + i] = e1
+        w[oal + i] = al
+        w[odal + i] = -fp[k1 + i] * (w[ox2 + i] - w[odqd + i]) + w[oddqd + i]
+        w[oe2 + i] = w[ox2 + i] - al
+        if constr == 1:
+            den = fp[b + i] * fp[b + i] - e1 * e1
             if den <= 0.0:
                 flag = OUTSIDE_BARRIER
                 den = 1e-300
-            bar[i] = e1[i] / den  # d/de1 of the log barrier, eq. (15)
+            w[obar + i] = e1 / den  # d/de1 of the log barrier, eq. (15)
         else:
-            bar[i] = e1[i]  # quadratic V1 = e1'e1 / 2
+            w[obar + i] = e1  # quadratic V1 = e1'e1 / 2
     return flag
 
 
-@njit(cache=True)
-def _plant_input(fp, ix, w, t, tau, dq, s):
-    """u = D(tau) - f_dis(t) - damping dq into w[W_U]; at stage 0 copy the scratch to AUX."""
+@njit(cache=True, inline="always")
+def _plant_input(fp, ix, w, t, odq, s):
+    """u = D(tau) - f_dis(t) - damping dq into w[W_U] (tau from its scratch row).
+
+    At stage 0 the scratch rows are copied to AUX, the values a record keeps.
+    """
     n = ix[I_N]
     dz, damp, uo = ix[F_DZ], ix[F_DAMP], ix[W_U]
     kind = ix[I_DZKIND]
-    dtau, fdis = _scratch(w, ix, A_DTAU), _scratch(w, ix, A_FDIS)
+    otau, odt, ofd = _row(ix, A_TAU), _row(ix, A_DTAU), _row(ix, A_FDIS)
     flag = OK
     for i in range(n):
-        dtau[i] = dz_eval(kind, fp[dz + i], fp[dz + n + i], fp[dz + 2 * n + i], fp[dz + 3 * n + i], tau[i])
-        fdis[i] = disturbance(fp, ix, t, i, n)
-        v = dtau[i] - fdis[i] - fp[damp + i] * dq[i]
+        d = dz_eval(kind, fp[dz + i], fp[dz + n + i], fp[dz + 2 * n + i], fp[dz + 3 * n + i], w[otau + i])
+        f = disturbance(fp, ix, t, i, n)
+        w[odt + i] = d
+        w[ofd + i] = f
+        v = d - f - fp[damp + i] * w[odq + i]
         w[uo + i] = v
         if not math.isfinite(v):
             flag = NONFINITE
@@ -327,65 +346,64 @@ def _plant_input(fp, ix, w, t, tau, dq, s):
     return flag
 
 
-@njit(cache=True)
-def _basis(X, xo, d, C, eta2, sc, N, S):
-    """Gaussian RBF basis of eq. (7): S_k = exp(-|(X - mu_k) / scale|^2 / eta_k^2)."""
-    for k in range(N):
-        acc = 0.0
-        for j in range(d):
-            diff = (X[xo + j] - C[k * d + j]) / sc[j]
-            acc += diff * diff
-        S[k] = math.exp(-acc / eta2[k])
+@njit(cache=True, inline="always")
+def _network(fp, ix, w, which, ow, odw, perjoint):
+    """W^T S(X) per joint into its scratch row and the update law (29)/(30) at w[odw].
 
-
-@njit(cache=True)
-def _network(fp, ix, which, X, perjoint, W, dW, e2, out, S, n):
-    """W^T S(X) per joint into ``out`` and the update law (29)/(30) into ``dW``.
-
-    ``W`` is (N x n) row-major: column i is joint i's weight vector W_i.
+    Weights at w[ow]: (N x n) row-major, column i is joint i's W_i. X is at w[W_X]:
+    per joint, joint i's four inputs at 4 i; globally, all 4n inputs. The basis S goes to
+    w[W_S]. 1/eta^2 and 1/scale are packed (multiplications, not divisions).
     """
+    n = ix[I_N]
     if which == 1:
-        N, d = ix[I_N1], ix[I_D1]
-        C, eta2, sc = fp[ix[F_C1]:], fp[ix[F_ETA1]:], fp[ix[F_SC1]:]
-        g, sg = ix[F_G1], ix[F_SIG1]
+        N, d, U = ix[I_N1], ix[I_D1], ix[I_U1]
+        oc, oeta, osc, og, osg, oout = ix[F_C1], ix[F_ETA1], ix[F_SC1], ix[F_G1], ix[F_SIG1], _row(ix, T_NN1)
+        ofv, ofd, ofi = ix[F_FV1], ix[F_FD1], ix[F_FI1]
     else:
-        N, d = ix[I_N2], ix[I_D2]
-        C, eta2, sc = fp[ix[F_C2]:], fp[ix[F_ETA2]:], fp[ix[F_SC2]:]
-        g, sg = ix[F_G2], ix[F_SIG2]
+        N, d, U = ix[I_N2], ix[I_D2], ix[I_U2]
+        oc, oeta, osc, og, osg, oout = ix[F_C2], ix[F_ETA2], ix[F_SC2], ix[F_G2], ix[F_SIG2], _row(ix, T_NN2)
+        ofv, ofd, ofi = ix[F_FV2], ix[F_FD2], ix[F_FI2]
+    oe2 = _row(ix, A_E2)
+    ox, oS = ix[W_X], ix[W_S]
+    oF = oS + N  # per-input factors of the factorised basis
     if N == 0:
         for i in range(n):
-            out[i] = 0.0
+            w[oout + i] = 0.0
         return
-    if perjoint == 0:
-        _basis(X, 0, d, C, eta2, sc, N, S)
     for i in range(n):
-        if perjoint == 1:
-            _basis(X, 4 * i, d, C, eta2, sc, N, S)
+        if perjoint == 1 or i == 0:
+            xo = ox + 4 * i if perjoint == 1 else ox
+            if U > 0:
+                # one eta for all nodes: exp(-sum_j a_j) = prod_j exp(-a_j), with one factor per
+                # distinct centre coordinate (8 exponentials for the paper's 2^4 grid, not 16)
+                ie = fp[oeta]
+                for a in range(U):
+                    j = int(fp[ofd + a])
+                    diff = (w[xo + j] - fp[ofv + a]) * fp[osc + j]
+                    w[oF + a] = math.exp(-diff * diff * ie)
+                for k in range(N):
+                    p = 1.0
+                    for j in range(d):
+                        p *= w[oF + int(fp[ofi + k * d + j])]
+                    w[oS + k] = p
+            else:
+                for k in range(N):  # eq. (7)
+                    acc = 0.0
+                    for j in range(d):
+                        diff = (w[xo + j] - fp[oc + k * d + j]) * fp[osc + j]
+                        acc += diff * diff
+                    w[oS + k] = math.exp(-acc * fp[oeta + k])
+        gi, si, e2 = fp[og + i], fp[osg + i], w[oe2 + i]
         acc = 0.0
-        gi, si = fp[g + i], fp[sg + i]
         for k in range(N):
-            wk = W[k * n + i]
-            acc += wk * S[k]
-            dW[k * n + i] = -gi * (S[k] * e2[i] + si * wk)  # eq. (29)-(30), (55)-(56)
-        out[i] = acc
+            wk = w[ow + k * n + i]
+            sk = w[oS + k]
+            acc += wk * sk
+            w[odw + k * n + i] = -gi * (sk * e2 + si * wk)  # eq. (29)-(30), (55)-(56)
+        w[oout + i] = acc
 
 
 # ---- the RBF-BLF controllers, eq. (28)-(30) and (45)-(56) ---------------------------------
-@njit(cache=True)
-def _scratch(w, ix, row):
-    n = ix[I_N]
-    o = ix[W_T] + row * n
-    return w[o:o + n]
-
-
-@njit(cache=True)
-def _finish_then(s, dt, w, ix, ddq_prev):
-    """s == 4: complete the previous step with its last q'' and start the next at stage 0."""
-    if s == 4:
-        return rk4_finish(dt, w, ix, ddq_prev), 0
-    return OK, s
-
-
 @njit(cache=True)
 def rbf_stage(s, t, dt, w, ix, fp, ddq_prev):
     """One RK4 stage of plant + state- or output-feedback RBF controller.
@@ -398,80 +416,77 @@ def rbf_stage(s, t, dt, w, ix, fp, ddq_prev):
     stage_state(s, dt, w, ix, ddq_prev)
     n = ix[I_N]
     ny = 2 * n + ix[I_NZ]
-    ys = ix[W_YS]
-    ks = ix[W_K] + s * ny
+    oq = ix[W_YS]
+    odq = oq + n
+    oz = oq + 2 * n
+    ozd = ix[W_K] + s * ny + 2 * n
     ts = t + RK_A[s] * dt
     N1, N2 = ix[I_N1], ix[I_N2]
-    q = w[ys:ys + n]
-    dq = w[ys + n:ys + 2 * n]
-    z = w[ys + 2 * n:ys + ny]
-    zd = w[ks + 2 * n:ks + ny]
     outfb = ix[I_OUTFB]
     r = ix[I_OBSR]
     po = N1 * n + N2 * n  # observer block in z: pi[i, j] at po + i * r + j
     fo = po + (r * n if outfb == 1 else 0)  # filtered-torque block in z (I_TAUF == 1)
     tauf = ix[I_TAUF]
-    x2 = _scratch(w, ix, A_X2)
+    ox2 = _row(ix, A_X2)
     if outfb == 1:
-        eps = fp[ix[F_EPS]]
+        inv_eps = 1.0 / fp[ix[F_EPS]]
         for i in range(n):
-            x2[i] = z[po + i * r + 1] / eps  # eq. (50)
+            w[ox2 + i] = w[oz + po + i * r + 1] * inv_eps  # eq. (50)
     else:
         for i in range(n):
-            x2[i] = dq[i]
-    e1, e2, bar = _scratch(w, ix, A_E1), _scratch(w, ix, A_E2), _scratch(w, ix, A_BAR)
-    alpha, dalpha = _scratch(w, ix, T_AL), _scratch(w, ix, T_DAL)
-    qd, dqd, ddqd = _scratch(w, ix, A_QD), _scratch(w, ix, A_DQD), _scratch(w, ix, T_DDQD)
-    flag |= _errors(fp, ix, w, ts, q, x2, qd, dqd, ddqd, e1, alpha, dalpha, e2, bar)
+            w[ox2 + i] = w[odq + i]
+    flag |= _errors(fp, ix, w, ts, oq, ox2)
 
     perjoint = ix[I_PERJOINT]
-    S = w[ix[W_S]:]
-    X = w[ix[W_X]:]
+    ox = ix[W_X]
+    oal, odal = _row(ix, T_AL), _row(ix, T_DAL)
     th = ix[W_TAUH]
     # X = [x1, x2, alpha, alpha'] and X_tau = [tau, x1, x2, alpha] (eq. 28): per joint, the four
     # signals of that joint side by side; globally, the four n-blocks one after the other.
+    step, blk = (4, 1) if perjoint == 1 else (1, n)
     for i in range(n):
-        if perjoint == 1:
-            X[4 * i], X[4 * i + 1], X[4 * i + 2], X[4 * i + 3] = q[i], x2[i], alpha[i], dalpha[i]
-        else:
-            X[i], X[n + i], X[2 * n + i], X[3 * n + i] = q[i], x2[i], alpha[i], dalpha[i]
-    nn1, nn2 = _scratch(w, ix, T_NN1), _scratch(w, ix, T_NN2)
-    _network(fp, ix, 1, X, perjoint, z[0:N1 * n], zd[0:N1 * n], e2, nn1, S, n)
+        b0 = ox + step * i
+        w[b0] = w[oq + i]
+        w[b0 + blk] = w[ox2 + i]
+        w[b0 + 2 * blk] = w[oal + i]
+        w[b0 + 3 * blk] = w[odal + i]
+    _network(fp, ix, w, 1, oz, ozd, perjoint)
     for i in range(n):
         # the tau inside X_tau: the filtered torque (a state) or the held previous sample
-        ti = z[fo + i] if tauf == 1 else w[th + i]
-        if perjoint == 1:
-            X[4 * i], X[4 * i + 1], X[4 * i + 2], X[4 * i + 3] = ti, q[i], x2[i], alpha[i]
-        else:
-            X[i], X[n + i], X[2 * n + i], X[3 * n + i] = ti, q[i], x2[i], alpha[i]
-    _network(fp, ix, 2, X, perjoint, z[N1 * n:po], zd[N1 * n:po], e2, nn2, S, n)
+        b0 = ox + step * i
+        w[b0] = w[oz + fo + i] if tauf == 1 else w[th + i]
+        w[b0 + blk] = w[oq + i]
+        w[b0 + 2 * blk] = w[ox2 + i]
+        w[b0 + 3 * blk] = w[oal + i]
+    _network(fp, ix, w, 2, oz + N1 * n, ozd + N1 * n, perjoint)
 
-    tau = _scratch(w, ix, A_TAU)
+    otau, oe2, obar = _row(ix, A_TAU), _row(ix, A_E2), _row(ix, A_BAR)
+    onn1, onn2 = _row(ix, T_NN1), _row(ix, T_NN2)
     k2 = ix[F_K2]
     for i in range(n):
         acc = 0.0
         for j in range(n):
-            acc += fp[k2 + i * n + j] * e2[j]
-        tau[i] = -acc - e2[i] - bar[i] + nn1[i] + nn2[i]  # eq. (28) / (54)
+            acc += fp[k2 + i * n + j] * w[oe2 + j]
+        w[otau + i] = -acc - w[oe2 + i] - w[obar + i] + w[onn1 + i] + w[onn2 + i]  # eq. (28) / (54)
 
     if outfb == 1:
         # high-gain observer, Lemma 2 with (46)-(47) as corrected in READING.md
-        eps = fp[ix[F_EPS]]
+        inv_eps = 1.0 / fp[ix[F_EPS]]
         lam = ix[F_LAM]
         for i in range(n):
             b0 = po + i * r
             for j in range(r - 1):
-                zd[b0 + j] = z[b0 + j + 1] / eps
-            acc = -z[b0] + q[i]
+                w[ozd + b0 + j] = w[oz + b0 + j + 1] * inv_eps
+            acc = -w[oz + b0] + w[oq + i]
             for j in range(r - 1):
-                acc -= fp[lam + j] * z[b0 + r - 1 - j]
-            zd[b0 + r - 1] = acc / eps
+                acc -= fp[lam + j] * w[oz + b0 + r - 1 - j]
+            w[ozd + b0 + r - 1] = acc * inv_eps
     if tauf == 1:
-        Tf = fp[ix[F_TAUF]]
+        inv_tf = 1.0 / fp[ix[F_TAUF]]
         for i in range(n):
-            zd[fo + i] = (tau[i] - z[fo + i]) / Tf
+            w[ozd + fo + i] = (w[otau + i] - w[oz + fo + i]) * inv_tf
 
-    flag |= _plant_input(fp, ix, w, ts, tau, dq, s)
+    flag |= _plant_input(fp, ix, w, ts, odq, s)
     return flag
 
 
@@ -491,42 +506,39 @@ def model_stage(s, t, dt, w, ix, fp, M, C, G):
     M, C, G are Pinocchio's at the stage state (CRBA gives at least the upper triangle of M).
     """
     n = ix[I_N]
-    ys = ix[W_YS]
+    oq = ix[W_YS]
+    odq = oq + n
     ts = t + RK_A[s] * dt
-    q = w[ys:ys + n]
-    dq = w[ys + n:ys + 2 * n]
-    x2 = _scratch(w, ix, A_X2)
+    ox2 = _row(ix, A_X2)
     for i in range(n):
-        x2[i] = dq[i]
-    e1, e2, bar = _scratch(w, ix, A_E1), _scratch(w, ix, A_E2), _scratch(w, ix, A_BAR)
-    alpha, dalpha = _scratch(w, ix, T_AL), _scratch(w, ix, T_DAL)
-    qd, dqd, ddqd = _scratch(w, ix, A_QD), _scratch(w, ix, A_DQD), _scratch(w, ix, T_DDQD)
-    flag = _errors(fp, ix, w, ts, q, dq, qd, dqd, ddqd, e1, alpha, dalpha, e2, bar)
+        w[ox2 + i] = w[odq + i]
+    flag = _errors(fp, ix, w, ts, oq, odq)
+    oe1, oe2, obar, oal, odal = _row(ix, A_E1), _row(ix, A_E2), _row(ix, A_BAR), _row(ix, T_AL), _row(ix, T_DAL)
+    odqd, otau = _row(ix, A_DQD), _row(ix, A_TAU)
     k1, k2 = ix[F_K1], ix[F_K2]
     dz = ix[F_DZ]
     kind = ix[I_DZKIND]
     hump = ix[F_HUMP]
     nh = ix[I_NHUMP]
-    tau = _scratch(w, ix, A_TAU)
     for i in range(n):
         if ix[I_MODE] == MODE_PD:
             # PD + gravity: tau = G - Kp e1 - Kd (dq - dq_d)
-            acc = G[i] - fp[k1 + i] * e1[i]
+            acc = G[i] - fp[k1 + i] * w[oe1 + i]
             for j in range(n):
-                acc -= fp[k2 + i * n + j] * (dq[j] - dqd[j])
-            tau[i] = acc
+                acc -= fp[k2 + i * n + j] * (w[odq + j] - w[odqd + j])
+            w[otau + i] = acc
         else:
             # eq. (25) without Delta tau: the wanted D(tau)
-            acc = G[i] - bar[i]
+            acc = G[i] - w[obar + i]
             for j in range(n):
                 mij = M[i, j] if j >= i else M[j, i]
-                acc += -fp[k2 + i * n + j] * e2[j] + C[i, j] * alpha[j] + mij * dalpha[j]
+                acc += -fp[k2 + i * n + j] * w[oe2 + j] + C[i, j] * w[oal + j] + mij * w[odal + j]
             if ix[I_FFDIS] == 1:
                 acc += disturbance(fp, ix, ts, i, n)
             # the model-based law knows D and commands tau = D^-1(u) (READING.md)
             humps = fp[hump + i * nh * 3:hump + (i + 1) * nh * 3].reshape((nh, 3))
-            tau[i] = dz_inverse(kind, fp[dz + i], fp[dz + n + i], fp[dz + 2 * n + i], fp[dz + 3 * n + i], humps, acc)
-    flag |= _plant_input(fp, ix, w, ts, tau, dq, s)
+            w[otau + i] = dz_inverse(kind, fp[dz + i], fp[dz + n + i], fp[dz + 2 * n + i], fp[dz + 3 * n + i], humps, acc)
+    flag |= _plant_input(fp, ix, w, ts, odq, s)
     return flag
 
 

@@ -207,6 +207,23 @@ class _Recorder:
         )
 
 
+def _entry_point(kernel: Any, example_args: tuple[Any, ...]) -> Any:
+    """The compiled function behind a numba dispatcher, for these argument types.
+
+    Calling it skips numba's per-call type dispatch (about 0.2 us of the 1.4 us a stage
+    call costs); the argument types in the loop never change, so the check is not needed.
+    Falls back to the dispatcher if numba's internals differ.
+    """
+    try:
+        from numba import typeof
+
+        kernel.compile(tuple(typeof(a) for a in example_args))
+        sig = tuple(typeof(a) for a in example_args)
+        return kernel.overloads[sig].entry_point
+    except Exception:  # pragma: no cover - depends on numba internals
+        return kernel
+
+
 def _run(plant: Plant, controller: Controller, reference: Reference, w: np.ndarray, ix: np.ndarray, fp: np.ndarray,
          dt: float, nsteps: int, record_every: int, rec: _Recorder, progress: Callable[[float, float], None] | None,
          stop_on_violation: bool, duration: float) -> tuple[str, float, str]:
@@ -223,9 +240,9 @@ def _run(plant: Plant, controller: Controller, reference: Reference, w: np.ndarr
     model_mode = controller.mode != K.MODE_RBF
     aba = pin.aba
     crba, cor, grav = pin.crba, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity
-    rbf_stage, prepare, model_stage = K.rbf_stage, K.model_prepare, K.model_stage
+    rbf_stage = _entry_point(K.rbf_stage, (0, 0.0, dt, w, ix, fp, np.zeros(n)))
+    prepare, model_stage = K.model_prepare, K.model_stage
     stop_on_barrier = stop_on_violation and controller.constrained
-    report = max(1, nsteps // 100)
 
     def stage(s: int, t: float, ddq: np.ndarray) -> tuple[int, np.ndarray]:
         """The general stage: external reference and/or model terms from Pinocchio."""
@@ -246,46 +263,48 @@ def _run(plant: Plant, controller: Controller, reference: Reference, w: np.ndarr
     t = 0.0
     inner = K.OK
     ddq = np.zeros(n)
+    # progress reports land on recorded steps, so the per-step fast path tests one condition
+    report = max(record_every, (nsteps // 100) // record_every * record_every)
+    OUT, NONF = K.OUTSIDE_BARRIER, K.NONFINITE
     try:
         for j in range(nsteps + 1):
             t = j * dt
-            s0 = 0 if j == 0 else 4  # 4: finish step j-1, then stage 0 of step j
             if fast:
-                flag = rbf_stage(s0, t, dt, w, ix, fp, ddq)
+                flag = rbf_stage(4 if j else 0, t, dt, w, ix, fp, ddq) | inner
                 ddq = aba(model, data, qp, dqs, u)
             else:
-                flag, ddq = stage(s0, t, ddq)
-            # a stage of the last step that left the barrier's domain ends the run here
-            flag |= inner
-            bad = bool(flag & K.NONFINITE) or (bool(flag & K.OUTSIDE_BARRIER) and stop_on_barrier)
-            last = j == nsteps
-            if j % record_every == 0 or last or bad:
-                rec.add(t, w, ix)
-            if bad:
-                if flag & K.NONFINITE:
-                    status = "diverged"
-                    message = f"the state diverged (non-finite or |q| > {DIVERGENCE_Q:g}) at t = {t:.4f} s"
-                else:
-                    status = "constraint_violated"
-                    message = f"|e1| reached the bound b at t = {t:.4f} s; the barrier is undefined beyond it"
-                break
-            if last:
-                break
-            rec.steps = j + 1
-            if progress is not None and j % report == 0:
-                progress(t, duration)
+                flag, ddq = stage(4 if j else 0, t, ddq)
+                flag |= inner
+            if flag or j % record_every == 0 or j == nsteps:
+                # the slow path: judge, record, report
+                bad = bool(flag & NONF) or (bool(flag & OUT) and stop_on_barrier)
+                if bad or j % record_every == 0 or j == nsteps:
+                    rec.add(t, w, ix)
+                rec.steps = j
+                if bad:
+                    if flag & NONF:
+                        status = "diverged"
+                        message = f"the state diverged (non-finite or |q| > {DIVERGENCE_Q:g}) at t = {t:.4f} s"
+                    else:
+                        status = "constraint_violated"
+                        message = f"|e1| reached the bound b at t = {t:.4f} s; the barrier is undefined beyond it"
+                    break
+                if j == nsteps:
+                    break
+                if progress is not None and j % report == 0:
+                    progress(t, duration)
             if fast:
                 f1 = rbf_stage(1, t, dt, w, ix, fp, ddq)
                 ddq = aba(model, data, qp, dqs, u)
                 f2 = rbf_stage(2, t, dt, w, ix, fp, ddq)
                 ddq = aba(model, data, qp, dqs, u)
-                f3 = rbf_stage(3, t, dt, w, ix, fp, ddq)
+                inner = f1 | f2 | rbf_stage(3, t, dt, w, ix, fp, ddq)
                 ddq = aba(model, data, qp, dqs, u)
             else:
                 f1, ddq = stage(1, t, ddq)
                 f2, ddq = stage(2, t, ddq)
                 f3, ddq = stage(3, t, ddq)
-            inner = f1 | f2 | f3
+                inner = f1 | f2 | f3
     except KeyboardInterrupt:
         status = "interrupted"
         message = f"interrupted by the user at t = {t:.4f} s"

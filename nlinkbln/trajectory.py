@@ -35,9 +35,9 @@ class Reference:
         ix = np.zeros(K.IX_SIZE + 2 * n, dtype=np.int64)
         tab = np.ascontiguousarray(self.table(n), dtype=float)
         ix[K.I_N], ix[K.I_REFKIND], ix[K.I_NREF], ix[K.F_REF] = n, self.kind, tab.shape[0], 0
-        out = np.zeros((3, n))
-        K.reference(tab.ravel(), ix, np.zeros(1), float(t), out[0], out[1], out[2])
-        return out[0], out[1], out[2]
+        out = np.zeros(3 * n)
+        K.reference(tab.ravel(), ix, out, float(t), 0, n, 2 * n)
+        return out[:n].copy(), out[n:2 * n].copy(), out[2 * n:].copy()
 
     def sample(self, t: np.ndarray, n: int) -> RefTriple:
         """Evaluate at many times: three arrays of shape (len(t), n)."""

@@ -43,9 +43,18 @@ class StateFeedback(Controller):
       the networks have d = 4 inputs and the cost is linear in n.
     * ``"global"``: one basis over the whole X (4n entries) shared by all joints.
 
-    The algebraic loop of X_tau, which contains tau itself, is broken by the **last applied
-    control sample**: tau in X_tau is the torque computed at the start of the previous
-    integration step and held over the current step (one named choice, READING.md).
+    The algebraic loop of X_tau, which contains tau itself (eq. 28/32), is broken in one
+    named way, ``tau_feedback``:
+
+    * ``"filtered"`` (default): X_tau reads tau_f, a first-order lag of the control,
+      T_f tau_f' = tau - tau_f with T_f = ``tau_filter_time`` (5 ms), integrated with the
+      rest of the state. The loop is then an ODE, independent of dt, that settles on a
+      solution of tau = F(tau) whenever dF/dtau < 1.
+    * ``"previous-step"``: X_tau reads the torque computed at the start of the previous
+      integration step, held over the step (the "last applied sample"). This makes the loop
+      a map tau_k = F(tau_{k-1}) at the step rate, which oscillates when |dF/dtau| > 1: on the
+      paper case it does for output feedback at gain 5 (the run diverges at t = 1.54 s with
+      dt = 1e-4 and reaches the bound at 1.29 s with dt = 5e-5), so it is not the default.
 
     Attributes:
         k1: Gains k_i of alpha, eq. (17), > 0 (a number or one per joint).
@@ -56,6 +65,8 @@ class StateFeedback(Controller):
         gamma, sigma: Gamma_i (a scalar times I) and sigma_i of eq. (29) (paper: 100, 0.02).
         gamma_tau, sigma_tau: The same for eq. (30).
         inputs: ``"per-joint"`` or ``"global"``.
+        tau_feedback: ``"filtered"`` or ``"previous-step"`` (see above).
+        tau_filter_time: T_f [s] of the filtered torque, > 0.
     """
 
     k1: Any = 5.0
@@ -114,10 +125,11 @@ class StateFeedback(Controller):
             prog.put(K.F_TAUF, [self.tau_filter_time])
         d = 4 if self.inputs == "per-joint" else 4 * n
         prog.ix[K.I_PERJOINT] = 1 if self.inputs == "per-joint" else 0
-        nets = [(self.network, "network", K.I_N1, K.I_D1, K.F_C1, K.F_ETA1, K.F_SC1, K.F_G1, K.F_SIG1, self.gamma, self.sigma),
-                (self.deadzone_network, "deadzone_network", K.I_N2, K.I_D2, K.F_C2, K.F_ETA2, K.F_SC2, K.F_G2, K.F_SIG2,
-                 self.gamma_tau, self.sigma_tau)]
-        for net, name, i_n, i_d, f_c, f_eta, f_sc, f_g, f_sig, gamma, sigma in nets:
+        nets = [(self.network, "network", K.I_N1, K.I_D1, K.I_U1, K.F_C1, K.F_ETA1, K.F_SC1, K.F_G1, K.F_SIG1,
+                 (K.F_FV1, K.F_FD1, K.F_FI1), self.gamma, self.sigma),
+                (self.deadzone_network, "deadzone_network", K.I_N2, K.I_D2, K.I_U2, K.F_C2, K.F_ETA2, K.F_SC2, K.F_G2,
+                 K.F_SIG2, (K.F_FV2, K.F_FD2, K.F_FI2), self.gamma_tau, self.sigma_tau)]
+        for net, name, i_n, i_d, i_u, f_c, f_eta, f_sc, f_g, f_sig, f_fac, gamma, sigma in nets:
             if net is None:
                 prog.ix[i_n] = 0
                 continue
@@ -129,8 +141,13 @@ class StateFeedback(Controller):
             c, eta2, sc = net.arrays()
             prog.ix[i_n], prog.ix[i_d] = net.nodes, d
             prog.put(f_c, c)
-            prog.put(f_eta, eta2)
-            prog.put(f_sc, sc)
+            prog.put(f_eta, 1.0 / eta2)
+            prog.put(f_sc, 1.0 / sc)
+            factors = _factorisation(c, eta2)
+            if factors is not None:
+                prog.ix[i_u] = factors[0].size
+                for slot, values in zip(f_fac, factors, strict=True):
+                    prog.put(slot, values)
             prog.put(f_g, per_joint(f"{name} gamma", gamma, n, positive=True))
             prog.put(f_sig, per_joint(f"{name} sigma", sigma, n, nonneg=True))
 
@@ -180,3 +197,22 @@ class OutputFeedback(StateFeedback):
         prog.ix[K.I_OBSR] = self.observer.order
         prog.put(K.F_EPS, [self.observer.eps])
         prog.put(K.F_LAM, np.asarray(self.observer.lam, dtype=float))
+
+
+def _factorisation(c: np.ndarray, eta2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Per-input factors of a basis whose nodes share one width, when that saves exponentials.
+
+    Returns (values, input index of each value, node x input index into the values), or None
+    when the widths differ or the distinct centre coordinates are not fewer than the nodes.
+    """
+    if not np.all(eta2 == eta2[0]):
+        return None
+    values, dims, idx = [], [], np.empty(c.shape, dtype=float)
+    for j in range(c.shape[1]):
+        uniq, inv = np.unique(c[:, j], return_inverse=True)
+        idx[:, j] = len(values) + inv
+        values.extend(uniq.tolist())
+        dims.extend([j] * len(uniq))
+    if len(values) >= c.shape[0]:
+        return None
+    return np.array(values), np.array(dims, dtype=float), idx
