@@ -15,7 +15,7 @@ from .plant import Plant
 from .rbf import RBFNetwork
 from .result import SimulationResult
 from .robot import RobotModel, load_robot
-from .simulate import simulate
+from .simulate import evaluate, simulate
 from .trajectory import FunctionReference, Quintic, Reference, Sinusoid
 
 __version__ = "0.1.0"
@@ -47,6 +47,7 @@ __all__ = [
     "Sinusoid",
     "StateFeedback",
     "__version__",
+    "evaluate",
     "load_robot",
     "simulate",
 ]

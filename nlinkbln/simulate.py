@@ -21,7 +21,7 @@ from .plant import Plant
 from .result import SimulationResult, package_versions
 from .trajectory import FunctionReference, Reference, Sinusoid
 
-__all__ = ["build_program", "simulate"]
+__all__ = ["build_program", "evaluate", "simulate"]
 
 DIVERGENCE_Q = K.DIVERGENCE_Q
 
@@ -52,6 +52,68 @@ def build_program(plant: Plant, controller: Controller, reference: Reference, *,
         prog.ix[K.I_QMAP + i] = robot._idx_q[i]
         prog.ix[K.I_QMAP + n + i] = 1 if robot._continuous[i] else 0
     return prog.finish()
+
+
+def evaluate(
+    plant: Plant,
+    controller: Controller,
+    reference: Reference | None = None,
+    *,
+    t: float,
+    q: Any,
+    dq: Any,
+    z: Any = None,
+    tau_prev: Any = None,
+) -> dict[str, np.ndarray]:
+    """The controller's output and the plant's response at one state, by the simulator's kernel.
+
+    Args:
+        plant, controller, reference: As for :func:`simulate`.
+        t: Time [s].
+        q, dq: Joint state (n,).
+        z: Controller state (default: its initial state at q, dq).
+        tau_prev: The held torque X_tau reads with ``tau_feedback="previous-step"`` (default 0).
+
+    Returns:
+        A dict with ``tau``, ``dtau`` (D(tau)), ``e1``, ``e2``, ``barrier`` (the term
+        e1/(b^2 - e1^2) or e1), ``qd``, ``dqd``, ``fdis``, ``ddq`` (the plant's q'') and ``zdot``.
+    """
+    reference = Sinusoid.paper() if reference is None else reference
+    n = plant.n
+    q = per_joint("q", q, n)
+    dq = per_joint("dq", dq, n)
+    w, ix, fp = build_program(plant, controller, reference, duration=max(float(t), 1.0))
+    nz = controller.state_size(n)
+    y0 = ix[K.W_Y0]
+    w[y0:y0 + n], w[y0 + n:y0 + 2 * n] = q, dq
+    w[y0 + 2 * n:y0 + 2 * n + nz] = controller.initial_state(n, q, dq) if z is None else np.asarray(z, dtype=float)
+    if tau_prev is not None:
+        w[ix[K.W_TAUH]:ix[K.W_TAUH] + n] = per_joint("tau_prev", tau_prev, n)
+    if reference.kind == K.REF_EXTERNAL:
+        w[ix[K.W_REF]:ix[K.W_REF] + 3 * n] = np.concatenate(reference(float(t), n))
+    robot = plant.robot
+    qp = w[ix[K.W_QP]:ix[K.W_QP] + robot.model.nq]
+    if controller.mode == K.MODE_RBF:
+        flag = K.rbf_stage(0, float(t), 1e-4, w, ix, fp, np.zeros(n))
+    else:
+        K.model_prepare(0, float(t), 1e-4, w, ix, np.zeros(n))
+        flag = K.model_stage(0, float(t), 1e-4, w, ix, fp, pin.crba(robot.model, robot.data, qp),
+                      pin.computeCoriolisMatrix(robot.model, robot.data, qp, dq),
+                      pin.computeGeneralizedGravity(robot.model, robot.data, qp))
+    if flag & K.OUTSIDE_BARRIER:
+        e1 = q - reference(float(t), n)[0]
+        raise ConfigurationError(
+            f"e1 = {e1.tolist()} is outside the barrier's domain |e1| < b = {controller.bound(n).tolist()}"
+        )
+    u = w[ix[K.W_U]:ix[K.W_U] + n]
+    aux = w[ix[K.W_AUX]:ix[K.W_AUX] + K.N_AUX * n].reshape(K.N_AUX, n).copy()
+    ks = ix[K.W_K]
+    return {
+        "tau": aux[K.A_TAU], "dtau": aux[K.A_DTAU], "e1": aux[K.A_E1], "e2": aux[K.A_E2],
+        "barrier": aux[K.A_BAR], "qd": aux[K.A_QD], "dqd": aux[K.A_DQD], "fdis": aux[K.A_FDIS],
+        "ddq": pin.aba(robot.model, robot.data, qp, dq, u).copy(),
+        "zdot": w[ks + 2 * n:ks + 2 * n + nz].copy(),
+    }
 
 
 def simulate(
@@ -261,55 +323,59 @@ def _run(plant: Plant, controller: Controller, reference: Reference, w: np.ndarr
     fast = not external and not model_mode
     status, message = "completed", ""
     t = 0.0
-    inner = K.OK
     ddq = np.zeros(n)
     # progress reports land on recorded steps, so the per-step fast path tests one condition
     report = max(record_every, (nsteps // 100) // record_every * record_every)
     OUT, NONF = K.OUTSIDE_BARRIER, K.NONFINITE
+    fatal = NONF | (OUT if stop_on_barrier else 0)
     try:
         for j in range(nsteps + 1):
             t = j * dt
             if fast:
-                flag = rbf_stage(4 if j else 0, t, dt, w, ix, fp, ddq) | inner
+                flag = rbf_stage(4 if j else 0, t, dt, w, ix, fp, ddq)
                 ddq = aba(model, data, qp, dqs, u)
             else:
                 flag, ddq = stage(4 if j else 0, t, ddq)
-                flag |= inner
-            if flag or j % record_every == 0 or j == nsteps:
-                # the slow path: judge, record, report
-                bad = bool(flag & NONF) or (bool(flag & OUT) and stop_on_barrier)
-                if bad or j % record_every == 0 or j == nsteps:
-                    rec.add(t, w, ix)
+            recorded = j % record_every == 0 or j == nsteps or bool(flag & fatal)
+            if recorded:
+                rec.add(t, w, ix)
                 rec.steps = j
-                if bad:
-                    if flag & NONF:
-                        status = "diverged"
-                        message = f"the state diverged (non-finite or |q| > {DIVERGENCE_Q:g}) at t = {t:.4f} s"
-                    else:
-                        status = "constraint_violated"
-                        message = f"|e1| reached the bound b at t = {t:.4f} s; the barrier is undefined beyond it"
-                    break
-                if j == nsteps:
-                    break
-                if progress is not None and j % report == 0:
-                    progress(t, duration)
+            if flag & fatal or j == nsteps:
+                break
+            if progress is not None and j % report == 0:
+                progress(t, duration)
             if fast:
                 f1 = rbf_stage(1, t, dt, w, ix, fp, ddq)
                 ddq = aba(model, data, qp, dqs, u)
                 f2 = rbf_stage(2, t, dt, w, ix, fp, ddq)
                 ddq = aba(model, data, qp, dqs, u)
-                inner = f1 | f2 | rbf_stage(3, t, dt, w, ix, fp, ddq)
+                f3 = rbf_stage(3, t, dt, w, ix, fp, ddq)
                 ddq = aba(model, data, qp, dqs, u)
             else:
                 f1, ddq = stage(1, t, ddq)
                 f2, ddq = stage(2, t, ddq)
                 f3, ddq = stage(3, t, ddq)
-                inner = f1 | f2 | f3
+            inner = (f1 | f2 | f3) & fatal
+            if inner:
+                # a stage of step j left the barrier's domain or overflowed: the step is not
+                # taken, and the run ends at its start, whose state and outputs are recorded
+                flag = inner
+                if not recorded:
+                    rec.add(t, w, ix)
+                rec.steps = j
+                break
+        if flag & OUT and stop_on_barrier:
+            status = "constraint_violated"
+            message = f"|e1| reached the bound b at t = {t:.4f} s (the barrier is undefined beyond it)"
+        elif flag & NONF:
+            status = "diverged"
+            message = f"the state diverged (non-finite, |q| > {DIVERGENCE_Q:g} or |dq| > {K.DIVERGENCE_DQ:g}) at t = {t:.4f} s"
     except KeyboardInterrupt:
         status = "interrupted"
         message = f"interrupted by the user at t = {t:.4f} s"
         if rec.k == 0 or rec.t[rec.k - 1] != t:
             rec.add(t, w, ix)
+        return status, t, message
     if progress is not None:
         progress(min(t, duration), duration)
     return status, t, message

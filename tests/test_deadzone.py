@@ -1,0 +1,89 @@
+"""Deadzones: the band, the printed branches, and the inverse."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import nlinkbln as nb
+
+BR, BL = 2.5, -4.5
+
+
+def test_paper_deadzone_branches() -> None:
+    d = nb.NonlinearDeadzone()
+    tau = np.linspace(-20, 40, 2001)
+    out = d(tau.reshape(-1, 1)).ravel()
+    right = tau >= BR
+    left = tau <= BL
+    band = ~right & ~left
+    np.testing.assert_array_equal(out[band], 0.0)
+    np.testing.assert_allclose(out[right], 2 * (tau[right] - BR) * (np.sin(tau[right]) + 1), rtol=1e-14)
+    np.testing.assert_allclose(out[left], (tau[left] - BL) ** 3, rtol=1e-14)
+
+
+def test_paper_right_branch_is_not_monotone() -> None:
+    # READING.md: zero gain where sin = -1, first big hump peaks near 8.2 at about 22.1 N m
+    d = nb.NonlinearDeadzone()
+    humps = d.humps(1)[0]
+    big = humps[humps[:, 2] > 5.0][0]
+    assert big[1] == pytest.approx(8.2, abs=0.01)
+    assert big[2] == pytest.approx(22.1, abs=0.05)
+    z = 1.5 * np.pi + 2 * np.pi
+    assert d(np.array([[z]]))[0, 0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_paper_inverse_is_smallest_preimage() -> None:
+    d = nb.NonlinearDeadzone()
+    u = np.array([0.5, 1.3, 5.0, 22.0, 22.5, 40.0, 100.0, -0.1, -30.0, -1000.0])
+    tau = d.inverse(u.reshape(-1, 1)).ravel()
+    np.testing.assert_allclose(d(tau.reshape(-1, 1)).ravel(), u, rtol=1e-10, atol=1e-10)
+    # smallest: no input of smaller magnitude (same sign) reaches u
+    for ui, ti in zip(u, tau, strict=True):
+        grid = np.linspace(0, ti, 20001)[:-1]
+        reach = d(grid.reshape(-1, 1)).ravel()
+        if ui > 0:
+            assert reach.max() < ui
+        else:
+            assert reach.min() > ui
+    # 22.5 N m is above the first hump: the inverse jumps to the second one (tau > 11)
+    assert d.inverse(np.array([[22.5]]))[0, 0] > 11.0
+    assert d.inverse(np.array([[0.0]]))[0, 0] == 0.0
+
+
+def test_linear_deadzone_and_inverse() -> None:
+    d = nb.LinearDeadzone(b_r=1.0, b_l=-2.0, m_r=3.0, m_l=0.5)
+    np.testing.assert_allclose(d(np.array([[2.0], [0.5], [-4.0]])).ravel(), [3.0, 0.0, -1.0])
+    u = np.array([[3.0], [-1.0], [0.0], [7.5]])
+    tau = d.inverse(u)
+    np.testing.assert_allclose(d(tau), u)
+    np.testing.assert_allclose(tau.ravel(), [2.0, -4.0, 0.0, 3.5])
+
+
+def test_per_joint_parameters() -> None:
+    d = nb.LinearDeadzone(b_r=(1.0, 2.0), b_l=(-1.0, -3.0))
+    np.testing.assert_allclose(d(np.array([1.5, 1.5])), [0.5, 0.0])
+    with pytest.raises(nb.ConfigurationError, match="has 2 entries but the robot has 3 joints"):
+        d(np.zeros(3))
+
+
+def test_no_deadzone_is_identity() -> None:
+    d = nb.NoDeadzone()
+    x = np.array([[-3.0, 0.1, 7.0]])
+    np.testing.assert_array_equal(d(x), x)
+    np.testing.assert_array_equal(d.inverse(x), x)
+
+
+@pytest.mark.parametrize(("kw", "msg"), [
+    ({"b_r": -1.0}, "b_r must be > 0"), ({"b_l": 0.5}, "b_l must be < 0"), ({"b_r": float("nan")}, "b_r must be > 0"),
+])
+def test_bad_breakpoints(kw: dict, msg: str) -> None:
+    with pytest.raises(nb.ConfigurationError, match=msg):
+        nb.NonlinearDeadzone(**kw)
+    with pytest.raises(nb.ConfigurationError, match=msg):
+        nb.LinearDeadzone(**kw)
+
+
+def test_bad_slope() -> None:
+    with pytest.raises(nb.ConfigurationError, match="m_r must be > 0"):
+        nb.LinearDeadzone(m_r=0.0)

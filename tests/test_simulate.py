@@ -1,0 +1,142 @@
+"""The simulator: convergence in dt, statuses, results on disk, bad settings."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import nlinkbln as nb
+
+
+@pytest.fixture(scope="module")
+def plant(paper_robot: nb.RobotModel) -> nb.Plant:
+    return nb.Plant(paper_robot)
+
+
+@pytest.mark.parametrize("ctrl", [nb.StateFeedback(), nb.ModelBased()], ids=lambda c: c.label)
+def test_halving_dt_changes_little(plant: nb.Plant, ctrl: nb.Controller) -> None:
+    # the default step is converged: on 2 s, q at dt and dt/2 differ by < 1 % of the bound
+    a = nb.simulate(plant, ctrl, duration=2.0, dt=1e-4)
+    b = nb.simulate(plant, ctrl, duration=2.0, dt=5e-5)
+    assert a.status == b.status == "completed"
+    np.testing.assert_allclose(a.t, b.t, atol=1e-12)
+    assert np.abs(a.q - b.q).max() < 5e-5  # 1 % of b = 0.005 rad
+    assert abs(a.max_abs_e1().max() - b.max_abs_e1().max()) < 5e-6
+
+
+def test_output_feedback_converges_until_its_oscillation_sets_in(plant: nb.Plant) -> None:
+    # At gain 5 the output-feedback loop settles into a ~200 Hz oscillation across the
+    # deadzone band (tau_2 swings between -10 and 25 N m) from about t = 0.04 s. Its phase is
+    # sensitive to any perturbation, dt included, so trajectories agree pointwise only
+    # before it; after, their statistics agree.
+    a = nb.simulate(plant, nb.OutputFeedback(), duration=2.0, dt=1e-4)
+    b = nb.simulate(plant, nb.OutputFeedback(), duration=2.0, dt=5e-5)
+    early = a.t <= 0.03
+    assert np.abs(a.q[early] - b.q[early]).max() < 2e-5  # 0.4 % of b
+    np.testing.assert_allclose(a.max_abs_e1(), b.max_abs_e1(), rtol=0.1)
+    np.testing.assert_allclose(a.rms_e1(after=0.5), b.rms_e1(after=0.5), rtol=0.1)
+
+
+def test_records_every_k_steps(plant: nb.Plant) -> None:
+    r = nb.simulate(plant, nb.StateFeedback(), duration=0.1, dt=1e-4, record_every=25)
+    assert r.t.size == 41 and r.t[1] == pytest.approx(25e-4)
+    assert r.steps == 1000
+    np.testing.assert_allclose(r.e1, r.q - r.qd, atol=1e-15)
+    # tau and D(tau) recorded together
+    np.testing.assert_allclose(r.dtau, nb.NonlinearDeadzone()(r.tau), rtol=1e-12)
+
+
+def test_save_load_round_trip(plant: nb.Plant, tmp_path: Path) -> None:
+    r = nb.simulate(plant, nb.OutputFeedback(), duration=0.2)
+    path = r.save(tmp_path / "run" / "result.npz")
+    assert path.is_file() and not list(path.parent.glob("*.tmp"))
+    s = nb.SimulationResult.load(path)
+    for name in ("t", "q", "dq", "qd", "dqd", "e1", "e2", "tau", "dtau", "fdis", "dq_hat", "weight_norms", "bound", "z_final"):
+        np.testing.assert_array_equal(getattr(s, name), getattr(r, name), err_msg=name)
+    assert s.config == r.config and s.status == r.status and s.weight_names == r.weight_names == ["W", "W_tau"]
+    assert s.joint_names == ["joint1", "joint2"] and s.versions == r.versions
+    assert s.summary()["max_abs_e1"] == r.summary()["max_abs_e1"]
+
+
+def test_violation_is_reported_and_data_kept(plant: nb.Plant) -> None:
+    r = nb.simulate(plant, nb.StateFeedback(barrier=nb.LogBarrier(0.0003)), duration=1.0, record_every=1)
+    assert r.status == "constraint_violated"
+    assert 0 < r.t_end < 1.0 and "bound" in r.message
+    assert r.t[-1] == pytest.approx(r.t_end)
+    assert r.t.size > 5 and np.all(np.isfinite(r.q))
+    assert r.violated() and r.first_violation_time() is not None
+    # the unconstrained variant runs on and only reports
+    u = nb.simulate(plant, nb.StateFeedback(barrier=nb.LogBarrier(0.0003)).unconstrained(), duration=1.0)
+    assert u.status == "completed" and u.violated()
+    assert u.first_violation_time() < 1.0
+
+
+def test_divergence_is_reported(plant: nb.Plant) -> None:
+    ctrl = nb.PDGravity(kp=1e7, kd=1e4)
+    r = nb.simulate(plant, ctrl, nb.Sinusoid(amplitude=0.3, frequency=5.0), duration=0.5, dt=1e-3,
+                    dq0=[1.0, 1.0])
+    assert r.status == "diverged" and r.t_end < 0.5
+    assert "diverged" in r.message
+
+
+def test_interrupt_keeps_a_result(plant: nb.Plant) -> None:
+    calls = []
+
+    def progress(t: float, total: float) -> None:
+        calls.append(t)
+        if t > 0.05:
+            raise KeyboardInterrupt
+
+    r = nb.simulate(plant, nb.StateFeedback(), duration=1.0, progress=progress)
+    assert r.status == "interrupted" and 0.05 < r.t_end < 1.0
+    assert np.all(np.isfinite(r.q)) and r.t[-1] <= r.t_end + 1e-12
+
+
+def test_progress_is_called(plant: nb.Plant) -> None:
+    seen = []
+    nb.simulate(plant, nb.StateFeedback(), duration=0.2, progress=lambda t, d: seen.append((t, d)))
+    assert len(seen) >= 10 and seen[-1] == (pytest.approx(0.2), 0.2)
+
+
+def test_function_reference(plant: nb.Plant) -> None:
+    ref = nb.FunctionReference(lambda t: (0.1 * np.sin(0.5 * t) * np.ones(2), 0.05 * np.cos(0.5 * t) * np.ones(2),
+                                          -0.025 * np.sin(0.5 * t) * np.ones(2)))
+    a = nb.simulate(plant, nb.StateFeedback(), ref, duration=0.1)
+    b = nb.simulate(plant, nb.StateFeedback(), nb.Sinusoid.paper(), duration=0.1)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-12)
+
+
+@pytest.mark.parametrize(("kw", "msg"), [
+    ({"dt": 0.0}, "dt must be a finite number > 0"),
+    ({"dt": -1e-4}, "dt must be a finite number > 0"),
+    ({"duration": 0.0}, "duration must be a finite number > 0"),
+    ({"duration": float("nan")}, "duration must be a finite number > 0"),
+    ({"dt": 1.0, "duration": 0.5}, "longer than duration"),
+    ({"q0": [0.006, 0.0]}, "initial error .* joint 'joint1' is not below the bound"),
+    ({"q0": [0.0, 0.0, 0.0]}, "q0 has 3 entries but the robot has 2 joints"),
+    ({"record_every": 0}, "record_every must be >= 1"),
+])
+def test_bad_simulation_settings(plant: nb.Plant, kw: dict, msg: str) -> None:
+    kw = {"duration": 0.1, **kw}
+    with pytest.raises(nb.ConfigurationError, match=msg):
+        nb.simulate(plant, nb.StateFeedback(), **kw)
+
+
+def test_observer_step_too_long(plant: nb.Plant) -> None:
+    with pytest.raises(nb.ConfigurationError, match="too long for the observer"):
+        nb.simulate(plant, nb.OutputFeedback(), duration=0.1, dt=1e-3)
+
+
+def test_load_errors(tmp_path: Path) -> None:
+    with pytest.raises(nb.ResultFileError, match="does not exist"):
+        nb.SimulationResult.load(tmp_path / "missing.npz")
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(nb.ResultFileError, match="not a readable nlinkbln result"):
+        nb.SimulationResult.load(bad)
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.zeros(3))
+    with pytest.raises(nb.ResultFileError, match="not an nlinkbln result"):
+        nb.SimulationResult.load(other)
