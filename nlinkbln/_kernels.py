@@ -144,16 +144,23 @@ def dz_inverse(kind, br, bl, mr, ml, humps, u):
     m = humps.shape[0]
     for j in range(m):
         if humps[j, 2] >= u:
+            # safeguarded Newton on the rising side [start, argmax], where D is increasing
             lo, hi = humps[j, 0], humps[j, 1]
-            for _ in range(200):
-                mid = 0.5 * (lo + hi)
-                if _paper_right(br, mid) < u:
-                    lo = mid
+            x = 0.5 * (lo + hi)
+            for _ in range(100):
+                f = _paper_right(br, x) - u
+                if f < 0.0:
+                    lo = x
                 else:
-                    hi = mid
-                if hi - lo < 1e-13 * (1.0 + abs(hi)):
-                    break
-            return hi
+                    hi = x
+                df = 2.0 * (math.sin(x) + 1.0) + 2.0 * (x - br) * math.cos(x)
+                xn = x - f / df if df > 0.0 else 0.5 * (lo + hi)
+                if not (lo < xn < hi):
+                    xn = 0.5 * (lo + hi)
+                if abs(xn - x) < 1e-14 * (1.0 + abs(x)) or hi - lo < 1e-14 * (1.0 + abs(hi)):
+                    return xn
+                x = xn
+            return x
     return humps[m - 1, 1]
 
 
@@ -492,28 +499,33 @@ def rbf_stage(s, t, dt, w, ix, fp, ddq_prev):
 
 # ---- model-based controller eq. (25) and the PD + gravity baseline ------------------------
 @njit(cache=True)
-def model_prepare(s, t, dt, w, ix, ddq_prev):
-    """Stage state (and, for s == 4, the previous step's completion) before M, C, G are read."""
+def model_prepare(s, t, dt, w, ix, fp, ddq_prev):
+    """Stage state, errors and alpha' (in its scratch row) before Pinocchio's model terms.
+
+    ``s`` as for :func:`rbf_stage` (4: finish the previous step first). Returns a flag.
+    """
     flag, s = _finish_then(s, dt, w, ix, ddq_prev)
     stage_state(s, dt, w, ix, ddq_prev)
+    n = ix[I_N]
+    oq = ix[W_YS]
+    ox2 = _row(ix, A_X2)
+    for i in range(n):
+        w[ox2 + i] = w[oq + n + i]
+    flag |= _errors(fp, ix, w, t + RK_A[s] * dt, oq, oq + n)
     return flag
 
 
 @njit(cache=True)
-def model_stage(s, t, dt, w, ix, fp, M, C, G):
-    """Controller + plant input for a stage that ``model_prepare`` formed (s in 0-3).
+def model_stage(s, t, dt, w, ix, fp, R, C):
+    """Controller + plant input after :func:`model_prepare` (s in 0-3).
 
-    M, C, G are Pinocchio's at the stage state (CRBA gives at least the upper triangle of M).
+    Model-based, eq. (25): ``R`` = RNEA(q, q', alpha') = M alpha' + C q' + G and ``C`` the
+    Coriolis matrix, so C alpha + G + M alpha' = R - C e2. PD + gravity: ``R`` = G.
     """
     n = ix[I_N]
-    oq = ix[W_YS]
-    odq = oq + n
+    odq = ix[W_YS] + n
     ts = t + RK_A[s] * dt
-    ox2 = _row(ix, A_X2)
-    for i in range(n):
-        w[ox2 + i] = w[odq + i]
-    flag = _errors(fp, ix, w, ts, oq, odq)
-    oe1, oe2, obar, oal, odal = _row(ix, A_E1), _row(ix, A_E2), _row(ix, A_BAR), _row(ix, T_AL), _row(ix, T_DAL)
+    oe1, oe2, obar = _row(ix, A_E1), _row(ix, A_E2), _row(ix, A_BAR)
     odqd, otau = _row(ix, A_DQD), _row(ix, A_TAU)
     k1, k2 = ix[F_K1], ix[F_K2]
     dz = ix[F_DZ]
@@ -523,23 +535,21 @@ def model_stage(s, t, dt, w, ix, fp, M, C, G):
     for i in range(n):
         if ix[I_MODE] == MODE_PD:
             # PD + gravity: tau = G - Kp e1 - Kd (dq - dq_d)
-            acc = G[i] - fp[k1 + i] * w[oe1 + i]
+            acc = R[i] - fp[k1 + i] * w[oe1 + i]
             for j in range(n):
                 acc -= fp[k2 + i * n + j] * (w[odq + j] - w[odqd + j])
             w[otau + i] = acc
         else:
             # eq. (25) without Delta tau: the wanted D(tau)
-            acc = G[i] - w[obar + i]
+            acc = R[i] - w[obar + i]
             for j in range(n):
-                mij = M[i, j] if j >= i else M[j, i]
-                acc += -fp[k2 + i * n + j] * w[oe2 + j] + C[i, j] * w[oal + j] + mij * w[odal + j]
+                acc -= (fp[k2 + i * n + j] + C[i, j]) * w[oe2 + j]
             if ix[I_FFDIS] == 1:
                 acc += disturbance(fp, ix, ts, i, n)
             # the model-based law knows D and commands tau = D^-1(u) (READING.md)
             humps = fp[hump + i * nh * 3:hump + (i + 1) * nh * 3].reshape((nh, 3))
             w[otau + i] = dz_inverse(kind, fp[dz + i], fp[dz + n + i], fp[dz + 2 * n + i], fp[dz + 3 * n + i], humps, acc)
-    flag |= _plant_input(fp, ix, w, ts, odq, s)
-    return flag
+    return _plant_input(fp, ix, w, ts, odq, s)
 
 
 # ---- array helpers for the public classes ---------------------------------------------------

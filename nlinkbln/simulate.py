@@ -96,10 +96,14 @@ def evaluate(
     if controller.mode == K.MODE_RBF:
         flag = K.rbf_stage(0, float(t), 1e-4, w, ix, fp, np.zeros(n))
     else:
-        K.model_prepare(0, float(t), 1e-4, w, ix, np.zeros(n))
-        flag = K.model_stage(0, float(t), 1e-4, w, ix, fp, pin.crba(robot.model, robot.data, qp),
-                      pin.computeCoriolisMatrix(robot.model, robot.data, qp, dq),
-                      pin.computeGeneralizedGravity(robot.model, robot.data, qp))
+        flag = K.model_prepare(0, float(t), 1e-4, w, ix, fp, np.zeros(n))
+        if controller.mode == K.MODE_PD:
+            R, C = pin.computeGeneralizedGravity(robot.model, robot.data, qp), np.zeros((n, n))
+        else:
+            dal = w[ix[K.W_T] + K.T_DAL * n:ix[K.W_T] + (K.T_DAL + 1) * n]
+            R = pin.rnea(robot.model, robot.data, qp, dq, dal)
+            C = pin.computeCoriolisMatrix(robot.model, robot.data, qp, dq)
+        flag |= K.model_stage(0, float(t), 1e-4, w, ix, fp, R, C)
     if flag & K.OUTSIDE_BARRIER:
         e1 = q - reference(float(t), n)[0]
         raise ConfigurationError(
@@ -222,6 +226,7 @@ def simulate(
         "q0": q0.tolist(),
         "dq0": dq0.tolist(),
         "record_every": record_every,
+        "joint_kinds": [j.kind for j in robot.joints],
         "stop_on_violation": stop_on_violation,
         **(metadata or {}),
     }
@@ -301,9 +306,13 @@ def _run(plant: Plant, controller: Controller, reference: Reference, w: np.ndarr
     external = reference.kind == K.REF_EXTERNAL
     model_mode = controller.mode != K.MODE_RBF
     aba = pin.aba
-    crba, cor, grav = pin.crba, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity
+    rnea, cor, grav = pin.rnea, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity
+    pd_mode = controller.mode == K.MODE_PD
+    no_c = np.zeros((n, n))
+    dal = w[ix[K.W_T] + K.T_DAL * n:ix[K.W_T] + (K.T_DAL + 1) * n]
     rbf_stage = _entry_point(K.rbf_stage, (0, 0.0, dt, w, ix, fp, np.zeros(n)))
-    prepare, model_stage = K.model_prepare, K.model_stage
+    prepare = _entry_point(K.model_prepare, (0, 0.0, dt, w, ix, fp, np.zeros(n)))
+    model_stage = _entry_point(K.model_stage, (0, 0.0, dt, w, ix, fp, np.zeros(n), np.zeros((n, n))))
     stop_on_barrier = stop_on_violation and controller.constrained
 
     def stage(s: int, t: float, ddq: np.ndarray) -> tuple[int, np.ndarray]:
@@ -311,11 +320,11 @@ def _run(plant: Plant, controller: Controller, reference: Reference, w: np.ndarr
         if external:
             refbuf[:] = np.concatenate(reference(t + K.RK_A[s % 4] * dt, n))
         if model_mode:
-            flag = prepare(s, t, dt, w, ix, ddq)
-            M = crba(model, data, qp)
-            C = cor(model, data, qp, dqs)
-            G = grav(model, data, qp)
-            flag |= model_stage(s % 4, t, dt, w, ix, fp, M, C, G)
+            flag = prepare(s, t, dt, w, ix, fp, ddq)
+            if pd_mode:
+                flag |= model_stage(s % 4, t, dt, w, ix, fp, grav(model, data, qp), no_c)
+            else:
+                flag |= model_stage(s % 4, t, dt, w, ix, fp, rnea(model, data, qp, dqs, dal), cor(model, data, qp, dqs))
         else:
             flag = rbf_stage(s, t, dt, w, ix, fp, ddq)
         return flag, aba(model, data, qp, dqs, u)

@@ -1,0 +1,201 @@
+"""Figures from results. Every function takes results and returns a matplotlib Figure; none
+shows a window or runs a simulation.
+
+Sizes suit a printed column (3.5 in wide per panel column, 8-9 pt text).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .result import SimulationResult
+
+__all__ = ["plot_error", "plot_torque", "plot_tracking", "plot_weight_norms"]
+
+_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
+_STYLE = {"font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "legend.fontsize": 7,
+          "xtick.labelsize": 7, "ytick.labelsize": 7, "lines.linewidth": 1.0}
+
+
+def _styled(func):  # noqa: ANN001, ANN202
+    """Run a plot function inside the package's rc style (column-width text sizes)."""
+    import functools
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        import matplotlib
+
+        with matplotlib.rc_context(_STYLE):
+            return func(*args, **kwargs)
+    return wrapper
+
+
+def _figure(rows: int, title: str | None, width: float = 3.5, height: float = 1.5):  # noqa: ANN202
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, 0.9 + height * rows), layout="constrained")
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    if title:
+        fig.suptitle(title, fontsize=8)
+    return fig, axes
+
+
+def _legend(fig, ax, ncol: int = 3) -> None:  # noqa: ANN001
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", ncol=min(ncol, len(handles)), frameon=False)
+
+
+def _labels(results: Sequence[SimulationResult], labels: Sequence[str] | None) -> list[str]:
+    if labels is not None:
+        if len(labels) != len(results):
+            raise ValueError(f"got {len(labels)} labels for {len(results)} results")
+        return list(labels)
+    return [r.config.get("label") or r.config.get("controller", {}).get("type", f"run {i}") for i, r in enumerate(results)]
+
+
+def _unit(results: Sequence[SimulationResult], j: int) -> str:
+    kinds = results[0].config.get("joint_kinds")
+    return "m" if kinds and kinds[j] == "prismatic" else "rad"
+
+
+def _joint_name(r: SimulationResult, j: int) -> str:
+    return r.joint_names[j] if j < len(r.joint_names) else f"joint {j + 1}"
+
+
+def _inset(ax, window: tuple[float, float], draw) -> None:  # noqa: ANN001
+    """A zoomed inset over ``window`` (time), drawn by ``draw(inset_axes)``."""
+    ins = ax.inset_axes((0.6, 0.56, 0.38, 0.4))
+    draw(ins)
+    ins.set_xlim(*window)
+    ins.tick_params(labelsize=5)
+    ins.set_title(f"zoom: t in [{window[0]:.3g}, {window[1]:.3g}] s", fontsize=5, pad=1)
+    ax.indicate_inset_zoom(ins, edgecolor="0.4", alpha=0.6)
+
+
+def _zoom_window(r: SimulationResult) -> tuple[float, float]:
+    """A window around the slowest point of q_d (away from the ends), where the band shows."""
+    t1 = float(r.t[-1])
+    half = min(0.5, max(0.05 * t1, 0.05))
+    inner = (r.t > r.t[0] + half) & (r.t < t1 - half)
+    if not np.any(inner):
+        return (float(r.t[0]), t1)
+    speed = np.abs(r.dqd[inner]).sum(axis=1)
+    mid = float(r.t[inner][np.argmin(speed)])
+    return (mid - half, mid + half)
+
+
+@_styled
+def plot_tracking(results: Sequence[SimulationResult], labels: Sequence[str] | None = None, *,
+                  title: str | None = None, inset: bool = True):  # noqa: ANN201
+    """q_i(t) of each result against q_d,i(t), with the band q_d +- b, one panel per joint.
+
+    The curves lie on top of each other at full scale, so an inset zooms in on a window
+    where the band and the errors are visible.
+    """
+    labels = _labels(results, labels)
+    r0 = results[0]
+    fig, axes = _figure(r0.n, title)
+    for j, ax in enumerate(axes):
+        def draw(a, j=j) -> None:  # noqa: ANN001
+            a.fill_between(r0.t, r0.qd[:, j] - r0.bound[j], r0.qd[:, j] + r0.bound[j], color="0.85", lw=0,
+                           label=f"q_d +- b (b = {r0.bound[j]:g})")
+            a.plot(r0.t, r0.qd[:, j], "k--", lw=0.8, label="q_d")
+            for k, r in enumerate(results):
+                a.plot(r.t, r.q[:, j], color=_COLOURS[k % len(_COLOURS)], label=labels[k])
+        draw(ax)
+        if inset:
+            w0, w1 = _zoom_window(r0)
+            sel = (r0.t >= w0) & (r0.t <= w1)
+
+            def draw_zoom(a, j=j, sel=sel) -> None:  # noqa: ANN001
+                draw(a, j)
+                lo = min(r.q[(r.t >= w0) & (r.t <= w1), j].min() for r in results)
+                hi = max(r.q[(r.t >= w0) & (r.t <= w1), j].max() for r in results)
+                lo = min(lo, (r0.qd[sel, j] - 1.3 * r0.bound[j]).min())
+                hi = max(hi, (r0.qd[sel, j] + 1.3 * r0.bound[j]).max())
+                a.set_ylim(lo, hi)
+            _inset(ax, (w0, w1), draw_zoom)
+        ax.set_ylabel(f"{_joint_name(r0, j)} [{_unit(results, j)}]")
+    _legend(fig, axes[0])
+    axes[-1].set_xlabel("t [s]")
+    return fig
+
+
+@_styled
+def plot_error(results: Sequence[SimulationResult], labels: Sequence[str] | None = None, *,
+               title: str | None = None, inset: bool = True):  # noqa: ANN201
+    """Tracking errors e1_i(t) with the bound +-b_i, one panel per joint.
+
+    When the errors are much smaller than b, an inset shows them at their own scale.
+    """
+    labels = _labels(results, labels)
+    r0 = results[0]
+    fig, axes = _figure(r0.n, title)
+    for j, ax in enumerate(axes):
+        b = r0.bound[j]
+
+        def draw(a, j=j, b=b) -> None:  # noqa: ANN001
+            for k, r in enumerate(results):
+                a.plot(r.t, r.e1[:, j], color=_COLOURS[k % len(_COLOURS)], label=labels[k])
+            a.axhline(b, color="k", ls="--", lw=0.8, label="+-b")
+            a.axhline(-b, color="k", ls="--", lw=0.8)
+        draw(ax)
+        emax = max(float(np.abs(r.e1[:, j]).max()) for r in results)
+        top = max(1.2 * b, 1.1 * emax)
+        ax.set_ylim(-top, top)
+        if inset and emax < 0.3 * b:
+            t_end = float(r0.t[-1])
+
+            def draw_zoom(a, j=j, emax=emax) -> None:  # noqa: ANN001
+                for k, r in enumerate(results):
+                    a.plot(r.t, r.e1[:, j], color=_COLOURS[k % len(_COLOURS)], lw=0.6)
+                a.set_ylim(-1.1 * emax, 1.1 * emax)
+            _inset(ax, (0.0, t_end), draw_zoom)
+        ax.set_ylabel(f"e1 {_joint_name(r0, j)} [{_unit(results, j)}]")
+    _legend(fig, axes[0])
+    axes[-1].set_xlabel("t [s]")
+    return fig
+
+
+@_styled
+def plot_torque(results: Sequence[SimulationResult], labels: Sequence[str] | None = None, *,
+                title: str | None = None, after_deadzone: bool = False):  # noqa: ANN201
+    """Commanded torques tau_i(t) (or D(tau) with ``after_deadzone``), one panel per joint."""
+    labels = _labels(results, labels)
+    r0 = results[0]
+    fig, axes = _figure(r0.n, title)
+    for j, ax in enumerate(axes):
+        for k, r in enumerate(results):
+            y = r.dtau[:, j] if after_deadzone else r.tau[:, j]
+            ax.plot(r.t, y, color=_COLOURS[k % len(_COLOURS)], label=labels[k], lw=0.7)
+        unit = "N" if _unit(results, j) == "m" else "N m"
+        ax.set_ylabel(f"{'D(tau)' if after_deadzone else 'tau'} {_joint_name(r0, j)} [{unit}]")
+    _legend(fig, axes[0])
+    axes[-1].set_xlabel("t [s]")
+    return fig
+
+
+@_styled
+def plot_weight_norms(results: Sequence[SimulationResult], labels: Sequence[str] | None = None, *,
+                      title: str | None = None):  # noqa: ANN201
+    """Frobenius norms of the network weights, one panel per network (W, W_tau)."""
+    with_nets = [(r, lab) for r, lab in zip(results, _labels(results, labels), strict=True) if r.weight_names]
+    names: list[str] = []
+    for r, _ in with_nets:
+        names.extend(n for n in r.weight_names if n not in names)
+    fig, axes = _figure(max(1, len(names)), title)
+    for j, name in enumerate(names):
+        ax = axes[j]
+        for k, (r, lab) in enumerate(with_nets):
+            if name in r.weight_names:
+                ax.plot(r.t, r.weight_norms[:, r.weight_names.index(name)], color=_COLOURS[k % len(_COLOURS)], label=lab)
+        ax.set_ylabel(f"||{name}||" + (" (dynamics)" if name == "W" else " (deadzone)"))
+    if not names:
+        axes[0].text(0.5, 0.5, "no network weights", ha="center", va="center", transform=axes[0].transAxes)
+    else:
+        _legend(fig, axes[0])
+    axes[-1].set_xlabel("t [s]")
+    return fig
