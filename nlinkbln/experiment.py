@@ -239,9 +239,13 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
       is a stiffness 1/b^2 = 4e4 N m/rad, which a light wrist joint (inertia ~1e-3 kg m^2)
       cannot be integrated at with dt = 1e-4; 0.05 gives 400 N m/rad.
     * Gains: k1 = 5, K2 = 5 I as in the paper (above the proof's conditions (40), (77)).
-    * Networks: the paper's per-joint 16-node grids, centred on each joint's signal range,
-      with per-input scales from the reference (amplitude A, velocity A w, the torque
-      needed to hold the nominal pose), so each input spans [-1, 1] and eta = 2.
+    * Networks: the paper's per-joint 16-node grids at the corners of [-s, s]^4, where s is
+      each input's range over the joints (|nominal| + A for q, A w + b for q' and alpha,
+      the torque that holds the nominal pose for tau); inputs are divided by s and eta = 4.
+      Gamma = 5000 and sigma = 0.002: the robot starts with W = 0 and must not fall through
+      the bound while the networks learn its gravity (with the paper's Gamma = 100 and
+      sigma = 0.02, UR5's shoulder reaches |e1| = 0.049 of b = 0.05 and keeps an RMS error
+      of 0.016 rad; with these, 0.0019 and 0.0014).
     * Plant: a linear deadzone with breakpoints at +-2 % of each joint's effort limit (or
       +-0.5 N m without limits), the paper's disturbance scaled to 2 % of the effort
       limit, and the URDF damping.
@@ -252,7 +256,8 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
     lo, hi = robot.lower_limits, robot.upper_limits
     finite = np.isfinite(lo) & np.isfinite(hi)
     rng = np.where(finite, hi - lo, 2 * np.pi)
-    nominal = np.where(~finite | ((lo <= 0) & (hi >= 0)), 0.0, 0.5 * (lo + hi))
+    mid = np.where(finite, 0.5 * (np.where(finite, lo, 0.0) + np.where(finite, hi, 0.0)), 0.0)
+    nominal = np.where(~finite | ((lo <= 0) & (hi >= 0)), 0.0, mid)
     nominal = np.where(finite, np.clip(nominal, lo + 0.2 * rng, hi - 0.2 * rng), nominal)
     amp = np.minimum(0.1, 0.1 * rng)
     omega = 0.5
@@ -262,12 +267,14 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
     q_mid = ref(0.0, n)[0]
     hold = np.abs(robot.gravity(q_mid)) + 0.05 * effort
     b = 0.05
-    net = RBFNetwork.grid(4, 2, -1.0, 1.0, eta=2.0, scale=1.0)
-    # per-joint inputs differ in scale across joints, so the scale is the largest over joints
-    s_x = np.array([max(amp.max(), b), (amp * omega).max() + b, (amp * omega).max() + b, (amp * omega**2).max() + 5 * b])
-    s_tau = np.array([hold.max(), s_x[0], s_x[1], s_x[2]])
-    network = RBFNetwork(centres=np.asarray(net.centres), eta=2.0, scale=s_x.tolist())
-    dz_network = RBFNetwork(centres=np.asarray(net.centres), eta=2.0, scale=s_tau.tolist())
+    # per-joint networks share their centres across joints, so each input's range s is the
+    # largest over the joints; centres at the 2^4 corners of [-s, s], inputs divided by s
+    s_q = max(float(np.max(np.abs(nominal) + amp)), b)
+    s_v = float(np.max(amp * omega)) + b
+    s_x = np.array([s_q, s_v, s_v, float(np.max(amp * omega**2)) + 5 * b])
+    s_tau = np.array([float(hold.max()), s_q, s_v, s_v])
+    network = RBFNetwork.grid(4, 2, -s_x, s_x, eta=4.0, scale=s_x.tolist())
+    dz_network = RBFNetwork.grid(4, 2, -s_tau, s_tau, eta=4.0, scale=s_tau.tolist())
     barrier = LogBarrier(b)
     if controller == "model-based":
         ctrl: Controller = ModelBased(k1=5.0, K2=5.0, barrier=barrier)
@@ -275,7 +282,8 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
         ctrl = PDGravity(kp=(400.0 * np.ones(n)).tolist(), kd=40.0, barrier=Quadratic(b))
     else:
         cls = OutputFeedback if controller == "output-feedback" else StateFeedback
-        ctrl = cls(k1=5.0, K2=5.0, barrier=barrier, network=network, deadzone_network=dz_network)
+        ctrl = cls(k1=5.0, K2=5.0, barrier=barrier, network=network, deadzone_network=dz_network,
+                   gamma=5000.0, gamma_tau=5000.0, sigma=0.002, sigma_tau=0.002)
     br = np.maximum(0.02 * effort, 0.5)
     dz = LinearDeadzone(b_r=br.tolist(), b_l=(-br).tolist(), m_r=1.0, m_l=1.0)
     dist = Disturbance(amplitude=(0.02 * effort).tolist())

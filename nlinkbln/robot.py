@@ -241,6 +241,30 @@ class RobotModel:
         """Effort limits (n,) from the URDF."""
         return np.array([j.effort_limit for j in self.joints])
 
+    def visual_model(self) -> tuple[Any, Any]:
+        """(model, visual GeometryModel) from the URDF's visuals, reduced like :attr:`model`.
+
+        Meshes are resolved relative to the URDF and through ``package://`` with
+        :attr:`package_dirs`.
+
+        Raises:
+            RobotModelError: A mesh cannot be found or read.
+        """
+        urdf = str(self.urdf_path)
+        try:
+            full = pin.buildModelFromUrdf(urdf)
+            geom = pin.buildGeomFromUrdf(full, urdf, pin.GeometryType.VISUAL, package_dirs=list(self.package_dirs))
+        except Exception as exc:
+            raise RobotModelError(f"{urdf}: cannot load the visual geometry: {_one_line(exc)}") from None
+        if not self.locked_joints:
+            return full, geom
+        ids = [full.getJointId(name) for name in self.locked_joints]
+        q_ref = pin.neutral(full)
+        for name, value in self.locked_joints.items():
+            q_ref[full.joints[full.getJointId(name)].idx_q] = value
+        model, geoms = pin.buildReducedModel(full, [geom], ids, q_ref)
+        return model, geoms[0]
+
     def spec(self) -> dict[str, Any]:
         """What :func:`load_robot` needs to load this robot again."""
         return {"robot": self.source, "locked_joints": dict(self.locked_joints)}

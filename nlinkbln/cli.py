@@ -1,0 +1,331 @@
+"""The ``nlinkbln`` command line: simulate, reproduce, record, robots, info, bench.
+
+Every error nlinkbln expects (bad input, missing files) is one line on stderr and exit code
+2; ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .exceptions import ConfigurationError, NlinkblnError
+
+EXIT_ERROR = 2
+
+_EXAMPLES = {
+    "simulate": """examples:
+  nlinkbln simulate --robot paper-2dof --controller output-feedback --out run/
+  nlinkbln simulate --robot ur5 --controller state-feedback --duration 5 --out ur5/
+  nlinkbln simulate --robot panda --lock panda_finger_joint1 --lock panda_finger_joint2 --out panda/
+  nlinkbln simulate --robot my_arm.urdf --print-config > exp.toml   # edit, then:
+  nlinkbln simulate --config exp.toml --out run/ --record""",
+    "reproduce": """examples:
+  nlinkbln reproduce                       # all cases, 20 s each, into results/
+  nlinkbln reproduce --duration 2 --out quick/ --format pdf
+  nlinkbln reproduce --strict              # exit 1 if a claim does not hold""",
+    "record": """examples:
+  nlinkbln record run/result.npz --out run/motion.html
+  nlinkbln record results/runs/of-c-g5/result.npz --out of.html --fps 25 --speed 0.5""",
+    "robots": "example:\n  nlinkbln robots",
+    "info": "examples:\n  nlinkbln info paper-2dof\n  nlinkbln info panda --lock panda_finger_joint1 --lock panda_finger_joint2",
+    "bench": "examples:\n  nlinkbln bench\n  nlinkbln bench --json --repeats 7",
+}
+
+
+def _per_joint_list(text: str) -> Any:
+    """'5' -> 5.0, '1,2,3' -> [1.0, 2.0, 3.0] (a single value means every joint)."""
+    try:
+        vals = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or comma-separated numbers, got {text!r}") from None
+    if not vals:
+        raise argparse.ArgumentTypeError(f"expected a number or comma-separated numbers, got {text!r}")
+    return vals[0] if len(vals) == 1 else vals
+
+
+def _parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    p = argparse.ArgumentParser(
+        prog="nlinkbln",
+        description="Adaptive NN control of n-link manipulators with input deadzone and a barrier-Lyapunov "
+                    "constraint on the tracking error (He, David, Yin, Sun, IEEE TSMC 2016).",
+    )
+    p.add_argument("--version", action="version", version=f"nlinkbln {__version__}")
+    p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    def add(name: str, help_: str) -> argparse.ArgumentParser:
+        sp = sub.add_parser(name, help=help_, description=help_, epilog=_EXAMPLES[name],
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
+        sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+        return sp
+
+    s = add("simulate", "simulate one controlled run and write result.npz, summary.json and plots")
+    s.add_argument("--robot", help="built-in name, example-robot-data name or URDF path (default: paper-2dof)")
+    s.add_argument("--controller", choices=["model-based", "state-feedback", "output-feedback", "pd"],
+                   help="controller (default: state-feedback)")
+    s.add_argument("--unconstrained", action="store_true", help="quadratic V1 instead of the log barrier")
+    s.add_argument("--bound", type=_per_joint_list, metavar="B", help="bound b on |e1| (one value or per joint)")
+    s.add_argument("--k1", type=_per_joint_list, metavar="K", help="gains k_i of alpha (PD: kp)")
+    s.add_argument("--k2", type=_per_joint_list, metavar="K", help="K2 = diag(K) (PD: kd)")
+    s.add_argument("--deadzone", choices=["paper", "linear", "none"], help="input deadzone")
+    s.add_argument("--disturbance", choices=["paper", "none"], help="external disturbance")
+    s.add_argument("--duration", type=float, metavar="T", help="simulated time [s]")
+    s.add_argument("--dt", type=float, help="RK4 step [s] (default 1e-4)")
+    s.add_argument("--q0", type=_per_joint_list, metavar="Q1,Q2,...", help="initial joint positions")
+    s.add_argument("--lock", action="append", default=None, metavar="JOINT", help="freeze a joint (repeatable)")
+    s.add_argument("--config", type=Path, metavar="FILE", help="experiment TOML; the flags above override it")
+    s.add_argument("--print-config", action="store_true", help="print the resolved configuration as TOML and exit")
+    s.add_argument("--out", type=Path, metavar="DIR", help="output folder (required unless --print-config)")
+    s.add_argument("--record", action="store_true", help="also write DIR/motion.html (meshcat animation)")
+    s.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    s.add_argument("--quiet", action="store_true", help="no progress bar or notes")
+
+    r = add("reproduce", "run the paper's 12 cases (+3 for claim 5), write figures 5-14, summary, claims, report")
+    r.add_argument("--out", type=Path, default=Path("results"), metavar="DIR", help="output folder (default results/)")
+    r.add_argument("--jobs", type=int, metavar="N", help="parallel processes (default: all cores)")
+    r.add_argument("--duration", type=float, default=20.0, metavar="T", help="seconds per run (default 20)")
+    r.add_argument("--format", choices=["png", "pdf", "svg"], default="png", help="figure format")
+    r.add_argument("--strict", action="store_true", help="exit 1 when a claim does not hold")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    rc = add("record", "turn a saved result into a self-contained meshcat HTML animation")
+    rc.add_argument("result", type=Path, metavar="RESULT.npz")
+    rc.add_argument("--out", type=Path, required=True, metavar="HTML")
+    rc.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
+    rc.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1 = real time)")
+    rc.add_argument("--no-ghost", action="store_true", help="do not draw the desired pose")
+
+    add("robots", "list the built-in and example-robot-data robots")
+    i = add("info", "print a robot's joints: types, limits, masses")
+    i.add_argument("spec", metavar="SPEC")
+    i.add_argument("--lock", action="append", default=None, metavar="JOINT")
+
+    b = add("bench", "time the simulator per RK4 step")
+    b.add_argument("--json", action="store_true", help="print a JSON list")
+    b.add_argument("--repeats", type=int, default=5, help="repeats per case (median reported)")
+    b.add_argument("--steps", type=int, default=20000, help="RK4 steps per repeat")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``nlinkbln`` console script."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if not args.command:
+        parser.print_help()
+        return 0
+    debug = getattr(args, "debug", False)
+    try:
+        return int(_COMMANDS[args.command](args) or 0)
+    except NlinkblnError as exc:
+        if debug:
+            raise
+        print(f"nlinkbln: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print("nlinkbln: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+# --------------------------------------------------------------------- simulate
+def _experiment(args: argparse.Namespace) -> Any:
+    import dataclasses
+
+    from .deadzone import LinearDeadzone, NoDeadzone, NonlinearDeadzone
+    from .disturbance import Disturbance
+    from .experiment import Experiment
+
+    if args.config is not None:
+        if not args.config.is_file():
+            raise ConfigurationError(f"config file {str(args.config)!r} does not exist")
+        exp = Experiment.from_toml(args.config.read_text(), where=str(args.config))
+        if args.robot is not None:
+            exp = dataclasses.replace(exp, robot=args.robot)
+        if args.lock is not None:
+            exp = dataclasses.replace(exp, locked_joints=tuple(args.lock))
+        if args.controller is not None:
+            exp = exp.with_controller_kind(args.controller)
+    else:
+        exp = Experiment.for_robot(args.robot or "paper-2dof", locked_joints=tuple(args.lock or ()),
+                                   controller=args.controller or "state-feedback")
+    if args.k1 is not None or args.k2 is not None:
+        exp = exp.with_gains(k1=args.k1, k2=args.k2)
+    if args.bound is not None or args.unconstrained:
+        exp = exp.with_bound(args.bound, constrained=False if args.unconstrained else None)
+    if args.deadzone is not None:
+        dz = {"paper": NonlinearDeadzone(), "none": NoDeadzone()}.get(args.deadzone)
+        if dz is None:  # linear: keep the breakpoints of a linear default, else the paper's
+            dz = exp.deadzone if isinstance(exp.deadzone, LinearDeadzone) else LinearDeadzone()
+        exp = dataclasses.replace(exp, deadzone=dz)
+    if args.disturbance is not None:
+        exp = dataclasses.replace(exp, disturbance=Disturbance.paper() if args.disturbance == "paper" else Disturbance.none())
+    for name in ("duration", "dt", "q0"):
+        if getattr(args, name) is not None:
+            exp = dataclasses.replace(exp, **{name: getattr(args, name)})
+    return exp
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """``nlinkbln simulate``."""
+    exp = _experiment(args)
+    robot = exp.load_robot()
+    exp.build(robot)  # validates lengths before anything runs
+    if args.print_config:
+        sys.stdout.write(exp.to_toml())
+        return 0
+    if args.out is None:
+        raise ConfigurationError("simulate needs --out DIR (or --print-config)")
+    out: Path = args.out
+    quiet = args.quiet or not sys.stderr.isatty()
+    if not args.quiet:
+        print(f"nlinkbln: {exp.controller.name} on {robot.source} ({robot.n} joints), {exp.duration:g} s at dt = {exp.dt:g} s",
+              file=sys.stderr)
+        if exp.notes:
+            print(f"nlinkbln: {exp.notes}", file=sys.stderr)
+    t0 = time.perf_counter()
+    bar = _bar(exp.duration, quiet)
+    last = [0.0]
+
+    def progress(t: float, total: float) -> None:
+        bar.update(t - last[0])
+        last[0] = t
+
+    try:
+        result = exp.run(progress=progress, robot=robot)
+    finally:
+        bar.close()
+    out.mkdir(parents=True, exist_ok=True)
+    path = result.save(out / "result.npz")
+    summary = result.summary()
+    summary["wall_seconds"] = time.perf_counter() - t0
+    _write_json(out / "summary.json", summary)
+    if not args.no_plots:
+        _save_plots(result, out)
+    if args.record:
+        from .recording import record
+
+        record(path, out / "motion.html")
+    e = ", ".join(f"{v:.3g}" for v in summary["max_abs_e1"])
+    print(f"nlinkbln: {result.status} at t = {result.t_end:.3f} s; max |e1| = [{e}] (b = "
+          f"{', '.join(f'{v:g}' for v in summary['bound'])}); wrote {out}/", file=sys.stderr)
+    if result.message:
+        print(f"nlinkbln: {result.message}", file=sys.stderr)
+    return 0 if result.status != "interrupted" else 130
+
+
+def _bar(total: float, disabled: bool) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="sim s", disable=disabled, desc="simulating",
+                bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} sim s [{elapsed}<{remaining}]")
+
+
+def _write_json(path: Path, doc: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def _save_plots(result: Any, out: Path) -> None:
+    from . import plots
+
+    label = [result.config.get("label", "run")]
+    for name, fn in (("tracking", plots.plot_tracking), ("error", plots.plot_error), ("torque", plots.plot_torque),
+                     ("weights", plots.plot_weight_norms)):
+        if name == "weights" and not result.weight_names:
+            continue
+        fn([result], label, title=f"{label[0]}: {name}").savefig(out / f"{name}.png", dpi=150)
+
+
+# -------------------------------------------------------------------- reproduce
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """``nlinkbln reproduce``."""
+    from .paper import claims_table_markdown, reproduce
+
+    quiet = args.quiet or not sys.stderr.isatty()
+    rep = reproduce(args.out, jobs=args.jobs, duration=args.duration, fmt=args.format, show_progress=not quiet)
+    print(claims_table_markdown(rep.claims))
+    print(f"\n{len(rep.results)} runs in {rep.wall_seconds:.1f} s wall; wrote {args.out}/ "
+          f"(REPORT.md, claims.json, summary.csv, fig05-fig14.{args.format}, runs/)")
+    if args.strict and not rep.all_claims_hold:
+        print("nlinkbln: --strict: some claims do not hold", file=sys.stderr)
+        return 1
+    return 0
+
+
+# ----------------------------------------------------------------------- others
+def cmd_record(args: argparse.Namespace) -> int:
+    """``nlinkbln record``."""
+    from .recording import record
+
+    info = record(args.result, args.out, fps=args.fps, speed=args.speed, ghost=not args.no_ghost)
+    print(f"nlinkbln: wrote {args.out} ({info['frames']} frames, {info['bytes'] / 1e6:.2f} MB)")
+    return 0
+
+
+def cmd_robots(args: argparse.Namespace) -> int:
+    """``nlinkbln robots``."""
+    from .robot import BUILTIN_ROBOTS, example_robot_names
+
+    print("built-in:")
+    for name in BUILTIN_ROBOTS:
+        print(f"  {name}")
+    print("example-robot-data (fixed base; some have planar or mimic joints nlinkbln refuses):")
+    for name in example_robot_names():
+        print(f"  {name}")
+    print("or any URDF path: nlinkbln info path/to/robot.urdf")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    """``nlinkbln info``."""
+    from .robot import load_robot
+
+    print(load_robot(args.spec, locked_joints=tuple(args.lock or ())).describe())
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """``nlinkbln bench``."""
+    from .bench import run_bench
+
+    rows = run_bench(repeats=args.repeats, steps=args.steps)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(f"{'robot':<12}{'controller':<18}{'n':>3}{'us/step':>10}{'realtime x':>12}")
+        for r in rows:
+            print(f"{r['robot']:<12}{r['controller']:<18}{r['n']:>3}{r['us_per_step']:>10.2f}{r['realtime_factor']:>12.1f}")
+        print(f"(median of {args.repeats} repeats of {args.steps} RK4 steps, dt = 1e-4 s)")
+    return 0
+
+
+_COMMANDS = {
+    "simulate": cmd_simulate,
+    "reproduce": cmd_reproduce,
+    "record": cmd_record,
+    "robots": cmd_robots,
+    "info": cmd_info,
+    "bench": cmd_bench,
+}
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
