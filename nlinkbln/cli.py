@@ -50,17 +50,24 @@ def _per_joint_list(text: str) -> Any:
     return vals[0] if len(vals) == 1 else vals
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors, like the rest of the CLI."""
+
+    def error(self, message: str) -> Any:  # type: ignore[override]
+        self.exit(EXIT_ERROR, f"nlinkbln: error: {message} (see '{self.prog} --help')\n")
+
+
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="nlinkbln",
         description="Adaptive NN control of n-link manipulators with input deadzone and a barrier-Lyapunov "
                     "constraint on the tracking error (He, David, Yin, Sun, IEEE TSMC 2016).",
     )
     p.add_argument("--version", action="version", version=f"nlinkbln {__version__}")
     p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     def add(name: str, help_: str) -> argparse.ArgumentParser:
         sp = sub.add_parser(name, help=help_, description=help_, epilog=_EXAMPLES[name],
@@ -119,7 +126,10 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``nlinkbln`` console script."""
     parser = _parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version and usage errors
+        return int(exc.code or 0)
     if not args.command:
         parser.print_help()
         return 0

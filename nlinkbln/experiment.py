@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ._checks import per_joint, positive_scalar
+from ._checks import positive_scalar
 from ._serial import from_plain, to_plain
 from .barrier import LogBarrier, Quadratic
 from .controllers import CONTROLLERS, ModelBased, OutputFeedback, PDGravity, StateFeedback
@@ -100,13 +100,10 @@ class Experiment:
         """(plant, controller, reference), validated against the robot's joint count."""
         robot = robot or self.load_robot()
         plant = Plant(robot, deadzone=self.deadzone, disturbance=self.disturbance, damping=self.damping)
-        n = robot.n
-        self.controller.bound(n)
-        self.reference.table(n)
-        if self.q0 is not None:
-            per_joint("q0", self.q0, n)
-        if self.dq0 is not None:
-            per_joint("dq0", self.dq0, n)
+        from .simulate import validate_run
+
+        validate_run(plant, self.controller, self.reference, duration=self.duration, dt=self.dt, q0=self.q0,
+                     dq0=self.dq0, record_every=self.record_every)
         return plant, self.controller, self.reference
 
     def run(self, *, progress: Any = None, robot: RobotModel | None = None) -> Any:

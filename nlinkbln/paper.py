@@ -258,11 +258,13 @@ class Claim:
         return {"claim": self.claim, "holds": bool(self.holds), "criterion": self.criterion, "evidence": self.evidence}
 
 
-def ripple(r: SimulationResult, *, after: float = 1.0, window: float = 0.5) -> float:
+def ripple(r: SimulationResult, *, after: float = 0.0, window: float = 0.1) -> float:
     """RMS of e1 about its own moving average over ``window`` seconds, for t >= after.
 
-    The moving average keeps the slow error; what is left is the oscillation that makes a
-    curve look "oscillatory" (claim 3). Summed in quadrature over the joints [rad].
+    The moving average keeps the slow error; what is left, the oscillation faster than
+    1/window, is what makes an error curve look "oscillatory" (claim 3). The whole run
+    counts by default, as the paper's error figures show the start-up transient too.
+    Summed in quadrature over the joints [rad].
     """
     sel = r.t >= after
     if np.count_nonzero(sel) < 3:
@@ -327,8 +329,8 @@ def check_claims(results: Mapping[str, SimulationResult], *, bound: float = BOUN
         ok &= r50 < r5
     claims.append(Claim(
         "Higher gains (50) make the error less oscillatory.", ok, ev,
-        "ripple (RMS of e1 about its 0.5 s moving average, t >= 1 s) lower at gain 50 than at gain 5 for every "
-        "constrained controller"))
+        "ripple (RMS of e1 about its 0.1 s moving average over the whole run) lower at gain 50 than at gain 5 "
+        "for every constrained controller"))
     # 4 ------------------------------------------------------------------------------
     ev, ok = {}, True
     for k in ("state-feedback", "output-feedback"):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -14,14 +15,14 @@ from . import _kernels as K
 from ._checks import per_joint, positive_scalar
 from ._program import Program
 from ._serial import to_plain
-from .controllers.base import Controller
+from .controllers.base import Controller, GainWarning
 from .controllers.rbf_blf import OutputFeedback
 from .exceptions import ConfigurationError
 from .plant import Plant
 from .result import SimulationResult, package_versions
 from .trajectory import FunctionReference, Reference, Sinusoid
 
-__all__ = ["build_program", "evaluate", "simulate"]
+__all__ = ["build_program", "evaluate", "simulate", "validate_run"]
 
 DIVERGENCE_Q = K.DIVERGENCE_Q
 
@@ -52,6 +53,66 @@ def build_program(plant: Plant, controller: Controller, reference: Reference, *,
         prog.ix[K.I_QMAP + i] = robot._idx_q[i]
         prog.ix[K.I_QMAP + n + i] = 1 if robot._continuous[i] else 0
     return prog.finish()
+
+
+def validate_run(
+    plant: Plant,
+    controller: Controller,
+    reference: Reference | Any | None = None,
+    *,
+    duration: float,
+    dt: float = 1e-4,
+    q0: Any = None,
+    dq0: Any = None,
+    record_every: int | None = None,
+) -> tuple[Reference, float, float, np.ndarray, np.ndarray, int]:
+    """Check a run's settings once, before anything runs; raise ConfigurationError on the first problem.
+
+    Returns:
+        (reference, duration, dt, q0, dq0, record_every) with the defaults filled in.
+    """
+    if not isinstance(plant, Plant):
+        raise ConfigurationError(f"plant must be a Plant, got {type(plant).__name__}")
+    if not isinstance(controller, Controller):
+        raise ConfigurationError(f"controller must be a Controller (ModelBased, StateFeedback, ...), got {type(controller).__name__}")
+    reference = Sinusoid.paper() if reference is None else reference
+    if not isinstance(reference, Reference):
+        if callable(reference):
+            reference = FunctionReference(reference)
+        else:
+            raise ConfigurationError(f"reference must be a Reference or a callable t -> (q_d, dq_d, ddq_d), got {reference!r}")
+    duration = positive_scalar("duration", duration)
+    dt = positive_scalar("dt", dt)
+    if dt > duration:
+        raise ConfigurationError(f"dt = {dt:g} s is longer than duration = {duration:g} s; use a smaller dt")
+    robot = plant.robot
+    n = robot.n
+    qd0, _ = reference.start(n)
+    q0 = qd0.copy() if q0 is None else per_joint("q0", q0, n)
+    dq0 = np.zeros(n) if dq0 is None else per_joint("dq0", dq0, n)
+    bound = controller.bound(n)
+    e10 = q0 - qd0
+    if controller.constrained and np.any(np.abs(e10) >= bound):
+        i = int(np.argmax(np.abs(e10) / bound))
+        raise ConfigurationError(
+            f"initial error |e1| = {abs(e10[i]):.4g} on joint {robot.joint_names[i]!r} is not below the bound "
+            f"b = {bound[i]:.4g}; the barrier needs |q0 - q_d(0)| < b (start on the reference or raise b)"
+        )
+    if isinstance(controller, OutputFeedback) and dt > controller.observer.max_rk4_step():
+        raise ConfigurationError(
+            f"dt = {dt:g} s is too long for the observer (eps = {controller.observer.eps:g}): RK4 needs "
+            f"dt <= {controller.observer.max_rk4_step():.3g} s; lower dt or raise eps"
+        )
+    if record_every is None:
+        record_every = max(1, int(round(1e-3 / dt)))
+    if int(record_every) < 1:
+        raise ConfigurationError(f"record_every must be >= 1, got {record_every}")
+    record_every = int(record_every)
+
+    with warnings.catch_warnings():  # the run itself warns about gains, once
+        warnings.simplefilter("ignore", GainWarning)
+        build_program(plant, controller, reference, duration=duration)  # gains, networks, lengths
+    return reference, duration, dt, q0, dq0, record_every
 
 
 def evaluate(
@@ -163,44 +224,11 @@ def simulate(
     Raises:
         ConfigurationError: Bad duration, dt, initial state, or a start outside the bound.
     """
-    if not isinstance(plant, Plant):
-        raise ConfigurationError(f"plant must be a Plant, got {type(plant).__name__}")
-    if not isinstance(controller, Controller):
-        raise ConfigurationError(f"controller must be a Controller (ModelBased, StateFeedback, ...), got {type(controller).__name__}")
-    reference = Sinusoid.paper() if reference is None else reference
-    if not isinstance(reference, Reference):
-        if callable(reference):
-            reference = FunctionReference(reference)
-        else:
-            raise ConfigurationError(f"reference must be a Reference or a callable t -> (q_d, dq_d, ddq_d), got {reference!r}")
-    duration = positive_scalar("duration", duration)
-    dt = positive_scalar("dt", dt)
-    if dt > duration:
-        raise ConfigurationError(f"dt = {dt:g} s is longer than duration = {duration:g} s; use a smaller dt")
+    reference, duration, dt, q0, dq0, record_every = validate_run(
+        plant, controller, reference, duration=duration, dt=dt, q0=q0, dq0=dq0, record_every=record_every)
     robot = plant.robot
     n = robot.n
-    qd0, _ = reference.start(n)
-    q0 = qd0.copy() if q0 is None else per_joint("q0", q0, n)
-    dq0 = np.zeros(n) if dq0 is None else per_joint("dq0", dq0, n)
     bound = controller.bound(n)
-    e10 = q0 - qd0
-    if controller.constrained and np.any(np.abs(e10) >= bound):
-        i = int(np.argmax(np.abs(e10) / bound))
-        raise ConfigurationError(
-            f"initial error |e1| = {abs(e10[i]):.4g} on joint {robot.joint_names[i]!r} is not below the bound "
-            f"b = {bound[i]:.4g}; the barrier needs |q0 - q_d(0)| < b (start on the reference or raise b)"
-        )
-    if isinstance(controller, OutputFeedback) and dt > controller.observer.max_rk4_step():
-        raise ConfigurationError(
-            f"dt = {dt:g} s is too long for the observer (eps = {controller.observer.eps:g}): RK4 needs "
-            f"dt <= {controller.observer.max_rk4_step():.3g} s; lower dt or raise eps"
-        )
-    if record_every is None:
-        record_every = max(1, int(round(1e-3 / dt)))
-    if int(record_every) < 1:
-        raise ConfigurationError(f"record_every must be >= 1, got {record_every}")
-    record_every = int(record_every)
-
     w, ix, fp = build_program(plant, controller, reference, duration=duration)
     nz = controller.state_size(n)
     ny = 2 * n + nz

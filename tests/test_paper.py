@@ -1,0 +1,105 @@
+"""The reproduction: the pipeline on a short horizon, and the claim logic on constructed results."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import nlinkbln as nb
+from nlinkbln import paper as P
+from nlinkbln.cli import main
+
+
+def test_pipeline_short(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["reproduce", "--duration", "0.3", "--out", str(tmp_path), "--jobs", "2", "--quiet"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "| 1 |" in out and "| 5 |" in out
+    for n in range(5, 15):
+        assert (tmp_path / f"fig{n:02d}.png").stat().st_size > 5000
+    rows = list(csv.DictReader(open(tmp_path / "summary.csv")))
+    assert len(rows) == 15 and {r["case"] for r in rows} == {c.id for c in P.CASES}
+    assert all(r["status"] == "completed" for r in rows)
+    claims = json.loads((tmp_path / "claims.json").read_text())
+    assert len(claims) == 5 and all(set(c) >= {"claim", "holds", "evidence"} for c in claims)
+    assert all(isinstance(c["holds"], bool) for c in claims)
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "## The five claims" in report and "fig06.png" in report and "tau inside X_tau" in report
+    for c in P.CASES:
+        assert nb.SimulationResult.load(tmp_path / "runs" / c.id / "result.npz").config["case"] == c.id
+    # a second run reuses every finished run (same configuration)
+    before = {c.id: (tmp_path / "runs" / c.id / "result.npz").stat().st_mtime_ns for c in P.CASES}
+    assert main(["reproduce", "--duration", "0.3", "--out", str(tmp_path), "--quiet", "--format", "svg"]) == 0
+    capsys.readouterr()
+    after = {c.id: (tmp_path / "runs" / c.id / "result.npz").stat().st_mtime_ns for c in P.CASES}
+    assert before == after and (tmp_path / "fig05.svg").is_file()
+
+
+def _result(e1_peak: float, *, t_end: float = 20.0, ripple: float = 0.0, status: str = "completed",
+            violated_at: float | None = None, b: float = 0.005) -> nb.SimulationResult:
+    """A constructed result whose error peaks at e1_peak, with a 20 Hz ripple of given amplitude."""
+    t = np.linspace(0, t_end, int(round(t_end * 1000)) + 1)
+    e = e1_peak * np.exp(-t) + ripple * np.sin(2 * np.pi * 20 * t)
+    if violated_at is not None:
+        e = np.where(t >= violated_at, 1.5 * b, e)
+    e1 = np.column_stack([e, 0.5 * e])
+    z = np.zeros_like(e1)
+    return nb.SimulationResult(t=t, q=e1, dq=z, qd=z, dqd=z, e1=e1, e2=z, tau=z, dtau=z, fdis=z, dq_hat=z,
+                               weight_norms=np.zeros((t.size, 0)), bound=np.full(2, b), status=status, t_end=t_end)
+
+
+def _all_holding() -> dict[str, nb.SimulationResult]:
+    peaks = {"model-based": 0.001, "state-feedback": 0.002, "output-feedback": 0.003}
+    res = {}
+    for c in P.CASES:
+        if c.constrained:
+            peak = peaks[c.controller] * (0.5 if c.gain == 50 else 1.0)
+            res[c.id] = _result(peak, ripple=1e-4 if c.gain == 5 else 1e-5)
+        elif c.gain == 5:
+            res[c.id] = _result(0.004, violated_at=0.5)
+        else:
+            res[c.id] = _result(0.0045)
+    return res
+
+
+def test_claims_hold_on_constructed_results() -> None:
+    claims = P.check_claims(_all_holding())
+    assert [c.holds for c in claims] == [True] * 5
+
+
+@pytest.mark.parametrize(("change", "broken"), [
+    (lambda r: r.update({"sf-c-g5": _result(0.006)}), 0),  # a constrained run leaves the bound
+    (lambda r: r.update({"of-c-g50": _result(0.001, status="diverged", t_end=3.0)}), 0),
+    (lambda r: r.update({"mb-c-g5": _result(0.0025)}), 1),  # model-based no longer the best
+    (lambda r: r.update({"sf-c-g50": _result(0.001, ripple=2e-4)}), 2),  # gain 50 more oscillatory
+    (lambda r: r.update({"of-u-g5": _result(0.004)}), 3),  # unconstrained gain 5 stays inside
+    (lambda r: r.update({"sf-u-g50": _result(0.0001)}), 3),  # unconstrained beats constrained
+    (lambda r: r.update({"sf-c-g5-nodis": _result(0.0045)}), 4),  # the disturbance matters
+])
+def test_each_claim_can_fail(change, broken: int) -> None:  # noqa: ANN001
+    res = _all_holding()
+    change(res)
+    holds = [c.holds for c in P.check_claims(res)]
+    assert not holds[broken]
+
+
+def test_missing_runs_do_not_hold() -> None:
+    res = _all_holding()
+    del res["of-c-g5"]
+    assert not P.check_claims(res)[0].holds
+
+
+def test_ripple_measures_oscillation() -> None:
+    smooth, wavy = _result(0.002), _result(0.002, ripple=1e-4)
+    assert P.ripple(smooth) < 1e-5 < P.ripple(wavy)
+    assert P.ripple(wavy) == pytest.approx(1e-4 * np.sqrt(1.25 / 2), rel=0.05)
+
+
+def test_bad_reproduce_arguments(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["reproduce", "--duration", "-1", "--out", "/tmp/x"]) == 2
+    assert "duration must be a number > 0" in capsys.readouterr().err
+    assert main(["reproduce", "--jobs", "0", "--out", "/tmp/x"]) == 2

@@ -1,0 +1,159 @@
+"""Recordings: self-contained HTML, drawn in real headless Chromium, no server left behind."""
+
+from __future__ import annotations
+
+import io
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import nlinkbln as nb
+from nlinkbln.cli import main
+from nlinkbln.recording import meshcat_server, record
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+_ALLOWED_URLS = ("http://www.w3.org/",)  # XML namespace names, never fetched
+
+
+def _commands(html: str) -> list[dict]:
+    """The meshcat commands a static HTML file replays (base64 msgpack data URIs)."""
+    import base64
+
+    import umsgpack
+
+    return [umsgpack.unpackb(base64.b64decode(m)) for m in re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)]
+
+
+def _meshcat_processes() -> list[str]:
+    out = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                cmd = (p / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+            if "meshcat.servers.zmqserver" in cmd:
+                out.append(cmd)
+    return out
+
+
+@pytest.fixture(scope="module")
+def paper_result(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    plant = nb.Plant(nb.load_robot("paper-2dof"))
+    r = nb.simulate(plant, nb.StateFeedback(), duration=1.0, metadata={"label": "state-feedback"})
+    return r.save(tmp_path_factory.mktemp("rec") / "result.npz")
+
+
+@pytest.fixture(scope="module")
+def paper_html(paper_result: Path) -> tuple[Path, dict]:
+    out = paper_result.parent / "motion.html"
+    info = record(paper_result, out, fps=30)
+    return out, info
+
+
+def test_html_holds_the_animation_and_no_external_url(paper_html: tuple[Path, dict]) -> None:
+    path, info = paper_html
+    html = path.read_text()
+    assert info["frames"] == 31 and info["bytes"] == path.stat().st_size
+    cmds = _commands(html)
+    anims = [c for c in cmds if c["type"] == "set_animation"]
+    assert len(anims) == 1
+    tracks = {a["path"] for a in anims[0]["animations"]}
+    assert any("/robot/visuals/" in p for p in tracks) and any("/desired/visuals/" in p for p in tracks)
+    objects = {c["path"] for c in cmds if c["type"] == "set_object"}
+    assert sum("/robot/visuals/" in p for p in objects) == 5  # base, two links, two masses
+    assert not re.search(r"<script[^>]+src=", html) and not re.search(r"<link[^>]+href=", html)
+    urls = set(re.findall(r"https?://[^\s\"'<>)]+", html))
+    assert all(u.startswith(_ALLOWED_URLS) for u in urls), urls
+    assert _meshcat_processes() == []
+
+
+def test_frames_follow_fps_and_speed(paper_result: Path, tmp_path: Path) -> None:
+    info = record(paper_result, tmp_path / "slow.html", fps=10, speed=0.5, ghost=False, path_line=False)
+    assert info["frames"] == 21  # 1 s of motion played over 2 s at 10 fps
+    cmds = _commands((tmp_path / "slow.html").read_text())
+    assert not any("/desired/" in c.get("path", "") for c in cmds)
+    anim = next(c for c in cmds if c["type"] == "set_animation")["animations"][0]
+    assert anim["clip"]["fps"] == 10.0
+    assert len(anim["clip"]["tracks"][0]["keys"]) == 21
+
+
+def test_server_is_stopped_on_error() -> None:
+    with pytest.raises(RuntimeError, match="inside"):
+        with meshcat_server():
+            assert len(_meshcat_processes()) == 1
+            raise RuntimeError("inside")
+    assert _meshcat_processes() == []
+
+
+def test_locked_joint_robot(tmp_path: Path) -> None:
+    robot = nb.load_robot("panda", locked_joints=["panda_finger_joint1", "panda_finger_joint2"])
+    plant = nb.Plant(robot, deadzone=nb.NoDeadzone(), disturbance=nb.Disturbance.none())
+    ref = nb.Sinusoid(amplitude=0.05, frequency=2.0, offset=[0, 0, 0, -1.5, 0, 1.5, 0])
+    r = nb.simulate(plant, nb.ModelBased(barrier=nb.LogBarrier(0.05)), ref, duration=0.3)
+    info = record(r, tmp_path / "panda.html", fps=20)
+    cmds = _commands((tmp_path / "panda.html").read_text())
+    objects = [c["path"] for c in cmds if c["type"] == "set_object" and "/robot/visuals/" in c["path"]]
+    assert info["frames"] == 7 and any("panda_link7" in p for p in objects)
+    assert any("finger" in p for p in objects)  # the locked fingers are still drawn, fixed to the hand
+    assert info["bytes"] > 100_000  # the meshes are embedded
+
+
+def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str], paper_result: Path) -> None:
+    notres = tmp_path / "x.npz"
+    np.savez(notres, a=np.zeros(2))
+    assert main(["record", str(notres), "--out", str(tmp_path / "o.html")]) == 2
+    assert "not an nlinkbln result" in capsys.readouterr().err
+    assert main(["record", str(paper_result), "--out", str(tmp_path / "o.html"), "--fps", "0"]) == 2
+    assert "fps must be > 0" in capsys.readouterr().err
+    # a result whose robot is gone
+    r = nb.SimulationResult.load(paper_result)
+    r.config["plant"]["robot"] = str(tmp_path / "deleted.urdf")
+    moved = r.save(tmp_path / "moved.npz")
+    assert main(["record", str(moved), "--out", str(tmp_path / "o.html")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot be loaded" in err and "deleted.urdf" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o.html").exists()
+
+
+def _screenshot(html: Path, png: Path) -> np.ndarray:
+    from PIL import Image
+
+    profile = tempfile.mkdtemp()
+    cmd = [CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
+           "--use-angle=swiftshader", "--disable-quic", "--no-first-run", "--disable-background-networking",
+           "--disable-component-update", "--disable-sync", f"--user-data-dir={profile}", "--window-size=640,480",
+           "--hide-scrollbars", "--virtual-time-budget=3000", f"--screenshot={png}", html.resolve().as_uri()]
+    try:
+        subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+    finally:
+        shutil.rmtree(profile, ignore_errors=True)
+    return np.asarray(Image.open(io.BytesIO(png.read_bytes())).convert("RGB"), dtype=float)
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (.ci/run installs it)")
+def test_chromium_draws_the_robot(paper_html: tuple[Path, dict], tmp_path: Path) -> None:
+    import meshcat
+
+    with meshcat_server() as url:
+        vis = meshcat.Visualizer(zmq_url=url)
+        empty_html = vis.static_html()
+        vis.window.zmq_socket.close(linger=0)
+    empty = tmp_path / "empty.html"
+    empty.write_text(empty_html)
+    a = _screenshot(paper_html[0], tmp_path / "robot.png")
+    b = _screenshot(empty, tmp_path / "empty.png")
+    assert a.shape == b.shape == (480, 640, 3)
+    changed = np.abs(a - b).max(axis=2) > 40
+    frac = changed.mean()
+    # the arm (links, masses, base) covers a visible part of the frame, not a few stray pixels
+    assert frac > 0.005, frac
+    ys, xs = np.nonzero(changed)
+    assert xs.max() - xs.min() > 0.25 * 640  # the arm spans a good part of the width
+    assert _meshcat_processes() == []
