@@ -6,16 +6,24 @@ Manipulator With Input Deadzone and Output Constraint", IEEE Trans. SMC: Systems
 """
 
 from .barrier import LogBarrier, Quadratic
-from .controllers import Controller, GainWarning, ModelBased, OutputFeedback, PDGravity, StateFeedback
+from .controllers import (
+    Controller,
+    GainWarning,
+    ModelBased,
+    OutputFeedback,
+    PDGravity,
+    StateFeedback,
+)
 from .deadzone import Deadzone, LinearDeadzone, NoDeadzone, NonlinearDeadzone
 from .disturbance import Disturbance
 from .exceptions import ConfigurationError, NlinkblnError, ResultFileError, RobotModelError
+from .experiment import Experiment
 from .observer import HighGainObserver
 from .plant import Plant
 from .rbf import RBFNetwork
 from .result import SimulationResult
 from .robot import RobotModel, load_robot
-from .simulate import evaluate, simulate
+from .simulate import evaluate, simulate, validate_run
 from .trajectory import FunctionReference, Quintic, Reference, Sinusoid
 
 __version__ = "0.1.0"
@@ -25,6 +33,7 @@ __all__ = [
     "Controller",
     "Deadzone",
     "Disturbance",
+    "Experiment",
     "FunctionReference",
     "GainWarning",
     "HighGainObserver",
@@ -42,6 +51,7 @@ __all__ = [
     "RBFNetwork",
     "Reference",
     "ResultFileError",
+    "RobotModelError",
     "RobotModel",
     "SimulationResult",
     "Sinusoid",
@@ -50,4 +60,5 @@ __all__ = [
     "evaluate",
     "load_robot",
     "simulate",
+    "validate_run",
 ]

@@ -18,9 +18,7 @@ def per_joint(name: str, value: Any, n: int, *, positive: bool = False, nonneg: 
     if a.ndim == 0:
         a = np.full(n, float(a))
     if a.shape != (n,):
-        raise ConfigurationError(
-            f"{name} has {a.size} entries but the robot has {n} joints; give one value or {n}"
-        )
+        raise ConfigurationError(f"{name} has {a.size} entries but the robot has {n} joints; give one value or {n}")
     finite(name, a)
     if positive and np.any(a <= 0):
         raise ConfigurationError(f"{name} must be > 0 on every joint, got {a.tolist()}")

@@ -547,8 +547,10 @@ def model_stage(s, t, dt, w, ix, fp, R, C):
             if ix[I_FFDIS] == 1:
                 acc += disturbance(fp, ix, ts, i, n)
             # the model-based law knows D and commands tau = D^-1(u) (READING.md)
-            humps = fp[hump + i * nh * 3:hump + (i + 1) * nh * 3].reshape((nh, 3))
-            w[otau + i] = dz_inverse(kind, fp[dz + i], fp[dz + n + i], fp[dz + 2 * n + i], fp[dz + 3 * n + i], humps, acc)
+            humps = fp[hump + i * nh * 3 : hump + (i + 1) * nh * 3].reshape((nh, 3))
+            w[otau + i] = dz_inverse(
+                kind, fp[dz + i], fp[dz + n + i], fp[dz + 2 * n + i], fp[dz + 3 * n + i], humps, acc
+            )
     return _plant_input(fp, ix, w, ts, odq, s)
 
 

@@ -31,9 +31,17 @@ class Program:
         n, ny = self.n, 2 * self.n + self.nz
         fp = np.concatenate(self._fp + [np.zeros(1)])
         sizes = [
-            (K.W_Y0, ny), (K.W_YS, ny), (K.W_K, 4 * ny), (K.W_QP, self.nq), (K.W_U, n),
-            (K.W_TAUH, n), (K.W_AUX, K.N_AUX * n), (K.W_REF, 3 * n),
-            (K.W_S, max(self.ix[K.I_N1] + self.ix[K.I_U1], self.ix[K.I_N2] + self.ix[K.I_U2], 1)), (K.W_X, 4 * n), (K.W_T, K.N_T * n),
+            (K.W_Y0, ny),
+            (K.W_YS, ny),
+            (K.W_K, 4 * ny),
+            (K.W_QP, self.nq),
+            (K.W_U, n),
+            (K.W_TAUH, n),
+            (K.W_AUX, K.N_AUX * n),
+            (K.W_REF, 3 * n),
+            (K.W_S, max(self.ix[K.I_N1] + self.ix[K.I_U1], self.ix[K.I_N2] + self.ix[K.I_U2], 1)),
+            (K.W_X, 4 * n),
+            (K.W_T, K.N_T * n),
         ]
         off = 0
         for slot, size in sizes:

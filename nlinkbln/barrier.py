@@ -54,7 +54,9 @@ class LogBarrier:
         e = np.asarray(e1, dtype=float)
         b2 = self.bound(e.shape[-1]) ** 2
         if np.any(np.abs(e) ** 2 >= b2):
-            raise ConfigurationError(f"e1 = {e.tolist()} is outside the barrier's domain |e1| < b = {np.sqrt(b2).tolist()}")
+            raise ConfigurationError(
+                f"e1 = {e.tolist()} is outside the barrier's domain |e1| < b = {np.sqrt(b2).tolist()}"
+            )
         return e / (b2 - e * e)
 
 

@@ -22,8 +22,13 @@ BENCH_CASES: tuple[tuple[str, tuple[str, ...], str], ...] = (
 )
 
 
-def run_bench(*, repeats: int = 5, steps: int = 20000, dt: float = 1e-4,
-              cases: tuple[tuple[str, tuple[str, ...], str], ...] = BENCH_CASES) -> list[dict[str, Any]]:
+def run_bench(
+    *,
+    repeats: int = 5,
+    steps: int = 20000,
+    dt: float = 1e-4,
+    cases: tuple[tuple[str, tuple[str, ...], str], ...] = BENCH_CASES,
+) -> list[dict[str, Any]]:
     """Time each case: ``steps`` RK4 steps, ``repeats`` times, after one warm-up run.
 
     Returns:
@@ -44,7 +49,15 @@ def run_bench(*, repeats: int = 5, steps: int = 20000, dt: float = 1e-4,
             r = simulate(plant, ctrl, ref, duration=steps * dt, dt=dt, record_every=max(1, int(round(1e-3 / dt))))
             times.append(1e6 * r.wall_seconds / max(r.steps, 1))
         med = statistics.median(times)
-        rows.append({"robot": spec, "controller": kind, "n": robot.n, "us_per_step": round(med, 3),
-                     "us_per_step_min": round(min(times), 3), "realtime_factor": round(dt / (med * 1e-6), 2),
-                     "status": r.status})
+        rows.append(
+            {
+                "robot": spec,
+                "controller": kind,
+                "n": robot.n,
+                "us_per_step": round(med, 3),
+                "us_per_step_min": round(min(times), 3),
+                "realtime_factor": round(dt / (med * 1e-6), 2),
+                "status": r.status,
+            }
+        )
     return rows

@@ -63,22 +63,30 @@ def _parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="nlinkbln",
         description="Adaptive NN control of n-link manipulators with input deadzone and a barrier-Lyapunov "
-                    "constraint on the tracking error (He, David, Yin, Sun, IEEE TSMC 2016).",
+        "constraint on the tracking error (He, David, Yin, Sun, IEEE TSMC 2016).",
     )
     p.add_argument("--version", action="version", version=f"nlinkbln {__version__}")
     p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     def add(name: str, help_: str) -> argparse.ArgumentParser:
-        sp = sub.add_parser(name, help=help_, description=help_, epilog=_EXAMPLES[name],
-                            formatter_class=argparse.RawDescriptionHelpFormatter)
+        sp = sub.add_parser(
+            name,
+            help=help_,
+            description=help_,
+            epilog=_EXAMPLES[name],
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
         return sp
 
     s = add("simulate", "simulate one controlled run and write result.npz, summary.json and plots")
     s.add_argument("--robot", help="built-in name, example-robot-data name or URDF path (default: paper-2dof)")
-    s.add_argument("--controller", choices=["model-based", "state-feedback", "output-feedback", "pd"],
-                   help="controller (default: state-feedback)")
+    s.add_argument(
+        "--controller",
+        choices=["model-based", "state-feedback", "output-feedback", "pd"],
+        help="controller (default: state-feedback)",
+    )
     s.add_argument("--unconstrained", action="store_true", help="quadratic V1 instead of the log barrier")
     s.add_argument("--bound", type=_per_joint_list, metavar="B", help="bound b on |e1| (one value or per joint)")
     s.add_argument("--k1", type=_per_joint_list, metavar="K", help="gains k_i of alpha (PD: kp)")
@@ -173,8 +181,11 @@ def _experiment(args: argparse.Namespace) -> Any:
         if args.controller is not None:
             exp = exp.with_controller_kind(args.controller)
     else:
-        exp = Experiment.for_robot(args.robot or "paper-2dof", locked_joints=tuple(args.lock or ()),
-                                   controller=args.controller or "state-feedback")
+        exp = Experiment.for_robot(
+            args.robot or "paper-2dof",
+            locked_joints=tuple(args.lock or ()),
+            controller=args.controller or "state-feedback",
+        )
     if args.k1 is not None or args.k2 is not None:
         exp = exp.with_gains(k1=args.k1, k2=args.k2)
     if args.bound is not None or args.unconstrained:
@@ -185,7 +196,9 @@ def _experiment(args: argparse.Namespace) -> Any:
             dz = exp.deadzone if isinstance(exp.deadzone, LinearDeadzone) else LinearDeadzone()
         exp = dataclasses.replace(exp, deadzone=dz)
     if args.disturbance is not None:
-        exp = dataclasses.replace(exp, disturbance=Disturbance.paper() if args.disturbance == "paper" else Disturbance.none())
+        exp = dataclasses.replace(
+            exp, disturbance=Disturbance.paper() if args.disturbance == "paper" else Disturbance.none()
+        )
     for name in ("duration", "dt", "q0"):
         if getattr(args, name) is not None:
             exp = dataclasses.replace(exp, **{name: getattr(args, name)})
@@ -205,8 +218,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out: Path = args.out
     quiet = args.quiet or not sys.stderr.isatty()
     if not args.quiet:
-        print(f"nlinkbln: {exp.controller.name} on {robot.source} ({robot.n} joints), {exp.duration:g} s at dt = {exp.dt:g} s",
-              file=sys.stderr)
+        print(
+            f"nlinkbln: {exp.controller.name} on {robot.source} ({robot.n} joints), {exp.duration:g} s at dt = {exp.dt:g} s",
+            file=sys.stderr,
+        )
         if exp.notes:
             print(f"nlinkbln: {exp.notes}", file=sys.stderr)
     t0 = time.perf_counter()
@@ -233,8 +248,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         record(path, out / "motion.html")
     e = ", ".join(f"{v:.3g}" for v in summary["max_abs_e1"])
-    print(f"nlinkbln: {result.status} at t = {result.t_end:.3f} s; max |e1| = [{e}] (b = "
-          f"{', '.join(f'{v:g}' for v in summary['bound'])}); wrote {out}/", file=sys.stderr)
+    print(
+        f"nlinkbln: {result.status} at t = {result.t_end:.3f} s; max |e1| = [{e}] (b = "
+        f"{', '.join(f'{v:g}' for v in summary['bound'])}); wrote {out}/",
+        file=sys.stderr,
+    )
     if result.message:
         print(f"nlinkbln: {result.message}", file=sys.stderr)
     return 0 if result.status != "interrupted" else 130
@@ -243,8 +261,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def _bar(total: float, disabled: bool) -> Any:
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="sim s", disable=disabled, desc="simulating",
-                bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} sim s [{elapsed}<{remaining}]")
+    return tqdm(
+        total=total,
+        unit="sim s",
+        disable=disabled,
+        desc="simulating",
+        bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} sim s [{elapsed}<{remaining}]",
+    )
 
 
 def _write_json(path: Path, doc: Any) -> None:
@@ -257,8 +280,12 @@ def _save_plots(result: Any, out: Path) -> None:
     from . import plots
 
     label = [result.config.get("label", "run")]
-    for name, fn in (("tracking", plots.plot_tracking), ("error", plots.plot_error), ("torque", plots.plot_torque),
-                     ("weights", plots.plot_weight_norms)):
+    for name, fn in (
+        ("tracking", plots.plot_tracking),
+        ("error", plots.plot_error),
+        ("torque", plots.plot_torque),
+        ("weights", plots.plot_weight_norms),
+    ):
         if name == "weights" and not result.weight_names:
             continue
         fn([result], label, title=f"{label[0]}: {name}").savefig(out / f"{name}.png", dpi=150)
@@ -272,8 +299,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     quiet = args.quiet or not sys.stderr.isatty()
     rep = reproduce(args.out, jobs=args.jobs, duration=args.duration, fmt=args.format, show_progress=not quiet)
     print(claims_table_markdown(rep.claims))
-    print(f"\n{len(rep.results)} runs in {rep.wall_seconds:.1f} s wall; wrote {args.out}/ "
-          f"(REPORT.md, claims.json, summary.csv, fig05-fig14.{args.format}, runs/)")
+    print(
+        f"\n{len(rep.results)} runs in {rep.wall_seconds:.1f} s wall; wrote {args.out}/ "
+        f"(REPORT.md, claims.json, summary.csv, fig05-fig14.{args.format}, runs/)"
+    )
     if args.strict and not rep.all_claims_hold:
         print("nlinkbln: --strict: some claims do not hold", file=sys.stderr)
         return 1
@@ -322,7 +351,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     else:
         print(f"{'robot':<12}{'controller':<18}{'n':>3}{'us/step':>10}{'realtime x':>12}")
         for r in rows:
-            print(f"{r['robot']:<12}{r['controller']:<18}{r['n']:>3}{r['us_per_step']:>10.2f}{r['realtime_factor']:>12.1f}")
+            print(
+                f"{r['robot']:<12}{r['controller']:<18}{r['n']:>3}{r['us_per_step']:>10.2f}{r['realtime_factor']:>12.1f}"
+            )
         print(f"(median of {args.repeats} repeats of {args.steps} RK4 steps, dt = 1e-4 s)")
     return 0
 

@@ -142,4 +142,3 @@ def _check_breakpoints(b_r: Any, b_l: Any) -> None:
         raise ConfigurationError(f"deadzone b_r must be > 0 (Assumption 3), got {b_r!r}")
     if np.any(~np.isfinite(bl)) or np.any(bl >= 0):
         raise ConfigurationError(f"deadzone b_l must be < 0 (Assumption 3), got {b_l!r}")
-

@@ -65,11 +65,13 @@ class Disturbance:
 
     def params(self, n: int) -> np.ndarray:
         """(3, n): amplitude, rate, frequency per joint."""
-        return np.array([
-            per_joint("disturbance amplitude", self.amplitude, n),
-            per_joint("disturbance rate", self.rate, n, nonneg=True),
-            per_joint("disturbance frequency", self.frequency, n),
-        ])
+        return np.array(
+            [
+                per_joint("disturbance amplitude", self.amplitude, n),
+                per_joint("disturbance rate", self.rate, n, nonneg=True),
+                per_joint("disturbance frequency", self.frequency, n),
+            ]
+        )
 
     def noise_table(self, n: int, duration: float) -> np.ndarray:
         """The held noise samples covering [0, duration], shape (m, n); (0, n) without noise."""

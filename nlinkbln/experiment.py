@@ -30,8 +30,21 @@ from .trajectory import Reference, Sinusoid
 
 __all__ = ["Experiment", "generic_defaults"]
 
-_TOP_KEYS = ("robot", "locked_joints", "duration", "dt", "q0", "dq0", "record_every", "controller", "deadzone",
-             "disturbance", "damping", "reference", "notes")
+_TOP_KEYS = (
+    "robot",
+    "locked_joints",
+    "duration",
+    "dt",
+    "q0",
+    "dq0",
+    "record_every",
+    "controller",
+    "deadzone",
+    "disturbance",
+    "damping",
+    "reference",
+    "notes",
+)
 
 
 @dataclass
@@ -87,7 +100,9 @@ class Experiment:
             raise ConfigurationError(f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}")
         if spec == "paper-2dof" and not locked_joints:
             ctrl = _paper_controller(controller)
-            return cls(robot=spec, controller=ctrl, notes="paper-2dof: the paper's Section IV settings (gain 5, b = 0.005)")
+            return cls(
+                robot=spec, controller=ctrl, notes="paper-2dof: the paper's Section IV settings (gain 5, b = 0.005)"
+            )
         robot = load_robot(spec, locked_joints=locked_joints)
         return generic_defaults(robot, controller=controller)
 
@@ -102,8 +117,16 @@ class Experiment:
         plant = Plant(robot, deadzone=self.deadzone, disturbance=self.disturbance, damping=self.damping)
         from .simulate import validate_run
 
-        validate_run(plant, self.controller, self.reference, duration=self.duration, dt=self.dt, q0=self.q0,
-                     dq0=self.dq0, record_every=self.record_every)
+        validate_run(
+            plant,
+            self.controller,
+            self.reference,
+            duration=self.duration,
+            dt=self.dt,
+            q0=self.q0,
+            dq0=self.dq0,
+            record_every=self.record_every,
+        )
         return plant, self.controller, self.reference
 
     def run(self, *, progress: Any = None, robot: RobotModel | None = None) -> Any:
@@ -111,9 +134,18 @@ class Experiment:
         from .simulate import simulate
 
         plant, ctrl, ref = self.build(robot)
-        return simulate(plant, ctrl, ref, duration=self.duration, dt=self.dt, q0=self.q0, dq0=self.dq0,
-                        record_every=self.record_every, progress=progress,
-                        metadata={"experiment": self.to_plain(), "label": ctrl.name})
+        return simulate(
+            plant,
+            ctrl,
+            ref,
+            duration=self.duration,
+            dt=self.dt,
+            q0=self.q0,
+            dq0=self.dq0,
+            record_every=self.record_every,
+            progress=progress,
+            metadata={"experiment": self.to_plain(), "label": ctrl.name},
+        )
 
     # ------------------------------------------------------------ overrides
     def with_controller_kind(self, kind: str) -> Experiment:
@@ -131,8 +163,13 @@ class Experiment:
             if not isinstance(old, PDGravity):
                 kw.update(k1=old.k1, K2=old.K2)  # type: ignore[attr-defined]
             if issubclass(cls, StateFeedback) and isinstance(old, StateFeedback):
-                kw.update({f.name: getattr(old, f.name) for f in dataclasses.fields(StateFeedback)
-                           if f.name not in kw and not f.name.startswith("_")})
+                kw.update(
+                    {
+                        f.name: getattr(old, f.name)
+                        for f in dataclasses.fields(StateFeedback)
+                        if f.name not in kw and not f.name.startswith("_")
+                    }
+                )
             new = cls(**kw)
         return dataclasses.replace(self, controller=new)
 
@@ -140,9 +177,13 @@ class Experiment:
         """Override k1 and/or K2 (for PD: kp and kd)."""
         c = self.controller
         if isinstance(c, PDGravity):
-            c = dataclasses.replace(c, **({"kp": k1} if k1 is not None else {}), **({"kd": k2} if k2 is not None else {}))
+            c = dataclasses.replace(
+                c, **({"kp": k1} if k1 is not None else {}), **({"kd": k2} if k2 is not None else {})
+            )
         else:
-            c = dataclasses.replace(c, **({"k1": k1} if k1 is not None else {}), **({"K2": k2} if k2 is not None else {}))
+            c = dataclasses.replace(
+                c, **({"k1": k1} if k1 is not None else {}), **({"K2": k2} if k2 is not None else {})
+            )
         return dataclasses.replace(self, controller=c)
 
     def with_bound(self, b: Any = None, *, constrained: bool | None = None) -> Experiment:
@@ -279,14 +320,31 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
         ctrl = PDGravity(kp=(400.0 * np.ones(n)).tolist(), kd=40.0, barrier=Quadratic(b))
     else:
         cls = OutputFeedback if controller == "output-feedback" else StateFeedback
-        ctrl = cls(k1=5.0, K2=5.0, barrier=barrier, network=network, deadzone_network=dz_network,
-                   gamma=5000.0, gamma_tau=5000.0, sigma=0.002, sigma_tau=0.002)
+        ctrl = cls(
+            k1=5.0,
+            K2=5.0,
+            barrier=barrier,
+            network=network,
+            deadzone_network=dz_network,
+            gamma=5000.0,
+            gamma_tau=5000.0,
+            sigma=0.002,
+            sigma_tau=0.002,
+        )
     br = np.maximum(0.02 * effort, 0.5)
     dz = LinearDeadzone(b_r=br.tolist(), b_l=(-br).tolist(), m_r=1.0, m_l=1.0)
     dist = Disturbance(amplitude=(0.02 * effort).tolist())
-    notes = (f"{robot.source}: generic defaults: sinusoids of {np.round(amp, 3).tolist()} at {omega} rad/s around "
-             f"{np.round(nominal, 3).tolist()}, b = {b}, k1 = K2 = 5, linear deadzone +-{np.round(br, 2).tolist()}, "
-             f"disturbance amplitude {np.round(0.02 * effort, 2).tolist()}")
-    return Experiment(robot=robot.source, locked_joints=dict(robot.locked_joints),
-                      controller=ctrl, deadzone=dz, disturbance=dist, reference=ref, notes=notes)
-
+    notes = (
+        f"{robot.source}: generic defaults: sinusoids of {np.round(amp, 3).tolist()} at {omega} rad/s around "
+        f"{np.round(nominal, 3).tolist()}, b = {b}, k1 = K2 = 5, linear deadzone +-{np.round(br, 2).tolist()}, "
+        f"disturbance amplitude {np.round(0.02 * effort, 2).tolist()}"
+    )
+    return Experiment(
+        robot=robot.source,
+        locked_joints=dict(robot.locked_joints),
+        controller=ctrl,
+        deadzone=dz,
+        disturbance=dist,
+        reference=ref,
+        notes=notes,
+    )

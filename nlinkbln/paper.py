@@ -58,23 +58,44 @@ _SHORT = {"model-based": "mb", "state-feedback": "sf", "output-feedback": "of"}
 
 #: The open choices this reproduction makes where the paper is ambiguous (READING.md).
 CHOICES = [
-    ("Deadzone", "D(tau) = 2 (tau - 2.5)(sin tau + 1) for tau >= 2.5, 0 in the band, (tau + 4.5)^3 for tau <= -4.5 "
-     "(the printed third branch h_l(tau - b_r) read with (85)-(86) carrying their own offsets)."),
-    ("Model-based law", "Commands tau = D^-1(u) for the wanted torque u of eq. (25) (the smallest tau that reaches u "
-     "on the non-monotone branch) instead of adding Delta tau, which depends on tau; it adds the known f_dis."),
-    ("tau inside X_tau", "The algebraic loop of eq. (28)/(32) is broken by a 5 ms first-order lag of tau "
-     "(tau_feedback='filtered'); the held previous sample ('previous-step') makes output feedback at gain 5 "
-     "oscillate at the step rate and diverge."),
-    ("RBF networks", "Per-joint networks, X_i = [q_i, q_i', alpha_i, alpha_i'] and X_tau,i = [tau_i, q_i, q_i', alpha_i], "
-     "16 nodes at the corners of [-0.5, 0.5]^4 for both networks, S = exp(-|X - mu|^2 / eta^2) with eta^2 = 100 "
-     "(the printed 'sigma = 100'), Gamma = 100 I, sigma_i = 0.02, W(0) = 0."),
-    ("Observer", "eps pi1' = pi2, eps pi2' = -lambda_1 pi2 - pi1 + x1 with eps = 0.0005, lambda_1 = 4 (the printed "
-     "lambda = [4, 2] read as the order-2 observer of (46)-(47)), pi(0) = 0; x2 estimated as pi2 / eps."),
+    (
+        "Deadzone",
+        "D(tau) = 2 (tau - 2.5)(sin tau + 1) for tau >= 2.5, 0 in the band, (tau + 4.5)^3 for tau <= -4.5 "
+        "(the printed third branch h_l(tau - b_r) read with (85)-(86) carrying their own offsets).",
+    ),
+    (
+        "Model-based law",
+        "Commands tau = D^-1(u) for the wanted torque u of eq. (25) (the smallest tau that reaches u "
+        "on the non-monotone branch) instead of adding Delta tau, which depends on tau; it adds the known f_dis.",
+    ),
+    (
+        "tau inside X_tau",
+        "The algebraic loop of eq. (28)/(32) is broken by a 5 ms first-order lag of tau "
+        "(tau_feedback='filtered'); the held previous sample ('previous-step') makes output feedback at gain 5 "
+        "oscillate at the step rate and diverge.",
+    ),
+    (
+        "RBF networks",
+        "Per-joint networks, X_i = [q_i, q_i', alpha_i, alpha_i'] and X_tau,i = [tau_i, q_i, q_i', alpha_i], "
+        "16 nodes at the corners of [-0.5, 0.5]^4 for both networks, S = exp(-|X - mu|^2 / eta^2) with eta^2 = 100 "
+        "(the printed 'sigma = 100'), Gamma = 100 I, sigma_i = 0.02, W(0) = 0.",
+    ),
+    (
+        "Observer",
+        "eps pi1' = pi2, eps pi2' = -lambda_1 pi2 - pi1 + x1 with eps = 0.0005, lambda_1 = 4 (the printed "
+        "lambda = [4, 2] read as the order-2 observer of (46)-(47)), pi(0) = 0; x2 estimated as pi2 / eps.",
+    ),
     ("Unconstrained", "Same controllers with V1 = 1/2 e1^T e1: the term e1/(b^2 - e1^2) becomes e1."),
-    ("Arm", "Point masses 1 kg at the link ends, l1 = 0.8 m, l2 = 0.7 m, angles from the horizontal, g = 9.81, "
-     "C21 = +m2 l1 l2 q1' sin q2, G11 = (m1 + m2) l1 g cos q1 + m2 l2 g cos(q1 + q2) (Pinocchio, from urdf/paper_2dof.urdf)."),
-    ("Run", "q(0) = q'(0) = 0, q_d = 0.1 sin(0.5 t) on both joints, f_dis = 1.5 (1 - exp(-0.28 t)) sin(0.5 pi t) "
-     "without noise, b = 0.005, fixed-step RK4 with dt = 1e-4 s, recorded every 1 ms."),
+    (
+        "Arm",
+        "Point masses 1 kg at the link ends, l1 = 0.8 m, l2 = 0.7 m, angles from the horizontal, g = 9.81, "
+        "C21 = +m2 l1 l2 q1' sin q2, G11 = (m1 + m2) l1 g cos q1 + m2 l2 g cos(q1 + q2) (Pinocchio, from urdf/paper_2dof.urdf).",
+    ),
+    (
+        "Run",
+        "q(0) = q'(0) = 0, q_d = 0.1 sin(0.5 t) on both joints, f_dis = 1.5 (1 - exp(-0.28 t)) sin(0.5 pi t) "
+        "without noise, b = 0.005, fixed-step RK4 with dt = 1e-4 s, recorded every 1 ms.",
+    ),
 ]
 
 
@@ -97,8 +118,9 @@ class PaperCase:
     @property
     def id(self) -> str:
         """A short name such as ``sf-c-g5`` or ``of-u-g50-nodis``."""
-        return (f"{_SHORT[self.controller]}-{'c' if self.constrained else 'u'}-g{self.gain:g}"
-                + ("" if self.disturbance else "-nodis"))
+        return f"{_SHORT[self.controller]}-{'c' if self.constrained else 'u'}-g{self.gain:g}" + (
+            "" if self.disturbance else "-nodis"
+        )
 
     @property
     def label(self) -> str:
@@ -107,15 +129,18 @@ class PaperCase:
 
 
 #: The 12 cases of Figs. 5-14, then the 3 without disturbance for claim 5.
-CASES: tuple[PaperCase, ...] = tuple(
-    PaperCase(k, c, g) for c in (True, False) for g in GAINS for k in KINDS
-) + tuple(PaperCase(k, True, 5.0, disturbance=False) for k in KINDS)
+CASES: tuple[PaperCase, ...] = tuple(PaperCase(k, c, g) for c in (True, False) for g in GAINS for k in KINDS) + tuple(
+    PaperCase(k, True, 5.0, disturbance=False) for k in KINDS
+)
 
 
 def paper_plant(*, disturbance: bool = True) -> Plant:
     """The paper arm with the paper's deadzone and (optionally) its disturbance."""
-    return Plant(load_robot("paper-2dof"), deadzone=NonlinearDeadzone(2.5, -4.5),
-                 disturbance=Disturbance.paper() if disturbance else Disturbance.none())
+    return Plant(
+        load_robot("paper-2dof"),
+        deadzone=NonlinearDeadzone(2.5, -4.5),
+        disturbance=Disturbance.paper() if disturbance else Disturbance.none(),
+    )
 
 
 def paper_controller(kind: str, *, gain: float = 5.0, constrained: bool = True) -> Controller:
@@ -133,15 +158,25 @@ def paper_controller(kind: str, *, gain: float = 5.0, constrained: bool = True) 
 def _case_key(case: PaperCase, duration: float, dt: float) -> str:
     from . import __version__
 
-    doc = {"case": to_plain(case), "controller": to_plain(paper_controller(case.controller, gain=case.gain,
-                                                                           constrained=case.constrained)),
-           "plant": paper_plant(disturbance=case.disturbance).config(), "duration": duration, "dt": dt,
-           "version": __version__}
+    doc = {
+        "case": to_plain(case),
+        "controller": to_plain(paper_controller(case.controller, gain=case.gain, constrained=case.constrained)),
+        "plant": paper_plant(disturbance=case.disturbance).config(),
+        "duration": duration,
+        "dt": dt,
+        "version": __version__,
+    }
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def run_case(case: PaperCase, out: Path, *, duration: float = DURATION, dt: float = DT,
-             progress: Callable[[float, float], None] | None = None) -> tuple[SimulationResult, bool]:
+def run_case(
+    case: PaperCase,
+    out: Path,
+    *,
+    duration: float = DURATION,
+    dt: float = DT,
+    progress: Callable[[float, float], None] | None = None,
+) -> tuple[SimulationResult, bool]:
     """Run one case into ``out/runs/<id>/result.npz``, or reuse it if its key matches.
 
     Returns:
@@ -158,10 +193,15 @@ def run_case(case: PaperCase, out: Path, *, duration: float = DURATION, dt: floa
                 return old, True
         except NlinkblnError:
             pass
-    r = simulate(paper_plant(disturbance=case.disturbance),
-                 paper_controller(case.controller, gain=case.gain, constrained=case.constrained),
-                 Sinusoid.paper(), duration=duration, dt=dt, progress=progress,
-                 metadata={"label": case.label, "case": case.id, "case_key": key})
+    r = simulate(
+        paper_plant(disturbance=case.disturbance),
+        paper_controller(case.controller, gain=case.gain, constrained=case.constrained),
+        Sinusoid.paper(),
+        duration=duration,
+        dt=dt,
+        progress=progress,
+        metadata={"label": case.label, "case": case.id, "case_key": key},
+    )
     if r.status != "interrupted":
         r.save(path)
     return r, False
@@ -192,8 +232,15 @@ def _worker(args: tuple[PaperCase, str, float, float]) -> tuple[str, bool, float
     return case.id, reused, r.wall_seconds
 
 
-def run_cases(cases: Iterable[PaperCase], out: Path, *, jobs: int | None = None, duration: float = DURATION,
-              dt: float = DT, show_progress: bool = True) -> dict[str, SimulationResult]:
+def run_cases(
+    cases: Iterable[PaperCase],
+    out: Path,
+    *,
+    jobs: int | None = None,
+    duration: float = DURATION,
+    dt: float = DT,
+    show_progress: bool = True,
+) -> dict[str, SimulationResult]:
     """Run the cases in ``jobs`` processes (default: all cores) with a progress bar.
 
     Finished runs are on disk as they finish; Ctrl-C stops the rest and re-raises
@@ -239,8 +286,13 @@ def run_cases(cases: Iterable[PaperCase], out: Path, *, jobs: int | None = None,
 def _progress_bar(total: float, enabled: bool) -> Any:
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="sim s", desc="simulating", disable=not enabled, bar_format=(
-        "{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]"))
+    return tqdm(
+        total=total,
+        unit="sim s",
+        desc="simulating",
+        disable=not enabled,
+        bar_format=("{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]"),
+    )
 
 
 # ----------------------------------------------------------------------- claims
@@ -273,8 +325,12 @@ def ripple(r: SimulationResult, *, after: float = 0.0, window: float = 0.1) -> f
     dt = float(np.median(np.diff(r.t)))
     k = max(1, int(round(window / dt)))
     kernel = np.ones(k) / k
-    trend = np.column_stack([np.convolve(np.pad(e[:, j], (k // 2, k - 1 - k // 2), mode="edge"), kernel, mode="valid")
-                             for j in range(e.shape[1])])
+    trend = np.column_stack(
+        [
+            np.convolve(np.pad(e[:, j], (k // 2, k - 1 - k // 2), mode="edge"), kernel, mode="valid")
+            for j in range(e.shape[1])
+        ]
+    )
     return float(np.sqrt(np.mean(np.sum((e - trend) ** 2, axis=1))))
 
 
@@ -288,6 +344,7 @@ def _r(x: float) -> float:
 
 def check_claims(results: Mapping[str, SimulationResult], *, bound: float = BOUND) -> list[Claim]:
     """The five claims of READING.md, each judged from the results (keys: :attr:`PaperCase.id`)."""
+
     def get(kind: str, constrained: bool, gain: float, disturbance: bool = True) -> SimulationResult | None:
         return results.get(PaperCase(kind, constrained, gain, disturbance).id)
 
@@ -302,21 +359,38 @@ def check_claims(results: Mapping[str, SimulationResult], *, bound: float = BOUN
                 continue
             ev[f"{k} gain {g:g}"] = {"max_abs_e1": [_r(v) for v in r.max_abs_e1()], "status": r.status}
             ok &= r.status == "completed" and _peak(r) < bound
-    claims.append(Claim(
-        "Constrained model-based, state-feedback and output-feedback controllers track q_d and never leave "
-        "|e1_i| < 0.005 (Figs. 5-6, 9-10), at gains 5 and 50.", ok, ev,
-        "every constrained run completes 20 s with max_t |e1_i| < b on both joints"))
+    claims.append(
+        Claim(
+            "Constrained model-based, state-feedback and output-feedback controllers track q_d and never leave "
+            "|e1_i| < 0.005 (Figs. 5-6, 9-10), at gains 5 and 50.",
+            ok,
+            ev,
+            "every constrained run completes 20 s with max_t |e1_i| < b on both joints",
+        )
+    )
     # 2 ------------------------------------------------------------------------------
     ev, ok = {}, True
     for g in GAINS:
         peaks = {k: (_peak(r) if (r := get(k, True, g)) is not None else math.nan) for k in KINDS}
-        rms = {k: (float(np.sqrt(np.nanmean(r.rms_e1(after=0.0) ** 2))) if (r := get(k, True, g)) is not None else math.nan)
-               for k in KINDS}
-        ev[f"gain {g:g}"] = {"max_abs_e1": {k: _r(v) for k, v in peaks.items()}, "rms_e1": {k: _r(v) for k, v in rms.items()}}
+        rms = {
+            k: (
+                float(np.sqrt(np.nanmean(r.rms_e1(after=0.0) ** 2))) if (r := get(k, True, g)) is not None else math.nan
+            )
+            for k in KINDS
+        }
+        ev[f"gain {g:g}"] = {
+            "max_abs_e1": {k: _r(v) for k, v in peaks.items()},
+            "rms_e1": {k: _r(v) for k, v in rms.items()},
+        }
         ok &= peaks["model-based"] < peaks["state-feedback"] < peaks["output-feedback"]
-    claims.append(Claim(
-        "Model-based has the smallest error, then state feedback, then output feedback.", ok, ev,
-        "max_t,i |e1_i| ordered model-based < state-feedback < output-feedback at both gains (RMS shown too)"))
+    claims.append(
+        Claim(
+            "Model-based has the smallest error, then state feedback, then output feedback.",
+            ok,
+            ev,
+            "max_t,i |e1_i| ordered model-based < state-feedback < output-feedback at both gains (RMS shown too)",
+        )
+    )
     # 3 ------------------------------------------------------------------------------
     ev, ok = {}, True
     for k in KINDS:
@@ -327,10 +401,15 @@ def check_claims(results: Mapping[str, SimulationResult], *, bound: float = BOUN
         r5, r50 = ripple(lo), ripple(hi)
         ev[k] = {"ripple_gain5": _r(r5), "ripple_gain50": _r(r50)}
         ok &= r50 < r5
-    claims.append(Claim(
-        "Higher gains (50) make the error less oscillatory.", ok, ev,
-        "ripple (RMS of e1 about its 0.1 s moving average over the whole run) lower at gain 50 than at gain 5 "
-        "for every constrained controller"))
+    claims.append(
+        Claim(
+            "Higher gains (50) make the error less oscillatory.",
+            ok,
+            ev,
+            "ripple (RMS of e1 about its 0.1 s moving average over the whole run) lower at gain 50 than at gain 5 "
+            "for every constrained controller",
+        )
+    )
     # 4 ------------------------------------------------------------------------------
     ev, ok = {}, True
     for k in ("state-feedback", "output-feedback"):
@@ -338,20 +417,30 @@ def check_claims(results: Mapping[str, SimulationResult], *, bound: float = BOUN
         if u5 is None or u50 is None or c50 is None:
             ok = False
             continue
-        ev[k] = {"unconstrained_gain5_max_abs_e1_over_b": _r(_peak(u5) / bound),
-                 "unconstrained_gain5_first_violation_s": u5.first_violation_time(),
-                 "unconstrained_gain50_max_abs_e1": _r(_peak(u50)), "constrained_gain50_max_abs_e1": _r(_peak(c50)),
-                 "unconstrained_gain50_rms_e1": _r(float(np.sqrt(np.mean(u50.e1**2)))),
-                 "constrained_gain50_rms_e1": _r(float(np.sqrt(np.mean(c50.e1**2))))}
+        ev[k] = {
+            "unconstrained_gain5_max_abs_e1_over_b": _r(_peak(u5) / bound),
+            "unconstrained_gain5_first_violation_s": u5.first_violation_time(),
+            "unconstrained_gain50_max_abs_e1": _r(_peak(u50)),
+            "constrained_gain50_max_abs_e1": _r(_peak(c50)),
+            "unconstrained_gain50_rms_e1": _r(float(np.sqrt(np.mean(u50.e1**2)))),
+            "constrained_gain50_rms_e1": _r(float(np.sqrt(np.mean(c50.e1**2)))),
+        }
         ok &= u5.violated() and not u50.violated() and _peak(u50) > _peak(c50)
     mb = get("model-based", False, 5.0)
     if mb is not None:
-        ev["model-based (not in the paper's figures)"] = {"unconstrained_gain5_max_abs_e1_over_b": _r(_peak(mb) / bound)}
-    claims.append(Claim(
-        "Unconstrained controllers at gain 5 violate the bound with a large overshoot (Figs. 11-12); at gain 50 "
-        "they stay inside but with more error than the constrained ones (Figs. 13-14).", ok, ev,
-        "state and output feedback: unconstrained gain 5 reaches |e1| >= b; unconstrained gain 50 stays below b "
-        "with a larger max |e1| than the constrained gain-50 run"))
+        ev["model-based (not in the paper's figures)"] = {
+            "unconstrained_gain5_max_abs_e1_over_b": _r(_peak(mb) / bound)
+        }
+    claims.append(
+        Claim(
+            "Unconstrained controllers at gain 5 violate the bound with a large overshoot (Figs. 11-12); at gain 50 "
+            "they stay inside but with more error than the constrained ones (Figs. 13-14).",
+            ok,
+            ev,
+            "state and output feedback: unconstrained gain 5 reaches |e1| >= b; unconstrained gain 50 stays below b "
+            "with a larger max |e1| than the constrained gain-50 run",
+        )
+    )
     # 5 ------------------------------------------------------------------------------
     ev, ok = {}, True
     for k in KINDS:
@@ -361,24 +450,44 @@ def check_claims(results: Mapping[str, SimulationResult], *, bound: float = BOUN
             continue
         d_peak = abs(_peak(a) - _peak(b0))
         d_rms = abs(float(np.sqrt(np.mean(a.e1**2))) - float(np.sqrt(np.mean(b0.e1**2))))
-        ev[k] = {"max_abs_e1_with": _r(_peak(a)), "max_abs_e1_without": _r(_peak(b0)),
-                 "change_in_max_over_b": _r(d_peak / bound), "change_in_rms_over_b": _r(d_rms / bound)}
+        ev[k] = {
+            "max_abs_e1_with": _r(_peak(a)),
+            "max_abs_e1_without": _r(_peak(b0)),
+            "change_in_max_over_b": _r(d_peak / bound),
+            "change_in_rms_over_b": _r(d_rms / bound),
+        }
         ok &= d_peak < 0.1 * bound and d_rms < 0.1 * bound
-    claims.append(Claim(
-        "The disturbance has little visible effect.", ok, ev,
-        "constrained gain-5 runs with and without f_dis: max |e1| and RMS e1 differ by less than 10 % of b "
-        "(the scale of the error figures)"))
+    claims.append(
+        Claim(
+            "The disturbance has little visible effect.",
+            ok,
+            ev,
+            "constrained gain-5 runs with and without f_dis: max |e1| and RMS e1 differ by less than 10 % of b "
+            "(the scale of the error figures)",
+        )
+    )
     return claims
 
 
 # ---------------------------------------------------------------------- figures
 FIGURES: dict[int, tuple[str, str, tuple[PaperCase, ...]]] = {
-    5: ("tracking", "Fig. 5: tracking, constrained, k1 = k2 = 5, K2 = diag(5, 5)", tuple(PaperCase(k, True, 5.0) for k in KINDS)),
+    5: (
+        "tracking",
+        "Fig. 5: tracking, constrained, k1 = k2 = 5, K2 = diag(5, 5)",
+        tuple(PaperCase(k, True, 5.0) for k in KINDS),
+    ),
     6: ("error", "Fig. 6: error, constrained, gain 5", tuple(PaperCase(k, True, 5.0) for k in KINDS)),
     7: ("torque", "Fig. 7: torque inputs, constrained, gain 5", tuple(PaperCase(k, True, 5.0) for k in KINDS)),
-    8: ("weights", "Fig. 8: norms of the RBF network weights, constrained, gain 5",
-        tuple(PaperCase(k, True, 5.0) for k in KINDS[1:])),
-    9: ("tracking", "Fig. 9: tracking, constrained, k1 = k2 = 50, K2 = diag(50, 50)", tuple(PaperCase(k, True, 50.0) for k in KINDS)),
+    8: (
+        "weights",
+        "Fig. 8: norms of the RBF network weights, constrained, gain 5",
+        tuple(PaperCase(k, True, 5.0) for k in KINDS[1:]),
+    ),
+    9: (
+        "tracking",
+        "Fig. 9: tracking, constrained, k1 = k2 = 50, K2 = diag(50, 50)",
+        tuple(PaperCase(k, True, 50.0) for k in KINDS),
+    ),
     10: ("error", "Fig. 10: error, constrained, gain 50", tuple(PaperCase(k, True, 50.0) for k in KINDS)),
     11: ("tracking", "Fig. 11: tracking, unconstrained, gain 5", tuple(PaperCase(k, False, 5.0) for k in KINDS[1:])),
     12: ("error", "Fig. 12: error, unconstrained, gain 5", tuple(PaperCase(k, False, 5.0) for k in KINDS[1:])),
@@ -393,8 +502,12 @@ def make_figures(results: Mapping[str, SimulationResult], out: Path, *, fmt: str
 
     if fmt not in ("png", "pdf", "svg"):
         raise ConfigurationError(f"figure format must be png, pdf or svg, got {fmt!r}")
-    draw = {"tracking": plots.plot_tracking, "error": plots.plot_error, "torque": plots.plot_torque,
-            "weights": plots.plot_weight_norms}
+    draw = {
+        "tracking": plots.plot_tracking,
+        "error": plots.plot_error,
+        "torque": plots.plot_torque,
+        "weights": plots.plot_weight_norms,
+    }
     paths = []
     for num, (kind, title, cases) in FIGURES.items():
         rs = [results[c.id] for c in cases if c.id in results]
@@ -408,9 +521,24 @@ def make_figures(results: Mapping[str, SimulationResult], out: Path, *, fmt: str
 
 
 # ----------------------------------------------------------------- tables, report
-_CSV_FIELDS = ("case", "controller", "constrained", "gain", "disturbance", "status", "max_abs_e1_1", "max_abs_e1_2",
-               "rms_e1_after_5s_1", "rms_e1_after_5s_2", "violated", "first_violation_s", "max_abs_tau_1",
-               "max_abs_tau_2", "ripple", "wall_seconds")
+_CSV_FIELDS = (
+    "case",
+    "controller",
+    "constrained",
+    "gain",
+    "disturbance",
+    "status",
+    "max_abs_e1_1",
+    "max_abs_e1_2",
+    "rms_e1_after_5s_1",
+    "rms_e1_after_5s_2",
+    "violated",
+    "first_violation_s",
+    "max_abs_tau_1",
+    "max_abs_tau_2",
+    "ripple",
+    "wall_seconds",
+)
 
 
 def summary_rows(results: Mapping[str, SimulationResult]) -> list[dict[str, Any]]:
@@ -422,14 +550,26 @@ def summary_rows(results: Mapping[str, SimulationResult]) -> list[dict[str, Any]
             continue
         e, rms, tau = r.max_abs_e1(), r.rms_e1(after=5.0), r.max_abs_tau()
         fv = r.first_violation_time()
-        rows.append({
-            "case": case.id, "controller": case.controller, "constrained": case.constrained, "gain": case.gain,
-            "disturbance": case.disturbance, "status": r.status,
-            "max_abs_e1_1": _r(e[0]), "max_abs_e1_2": _r(e[1]), "rms_e1_after_5s_1": _r(rms[0]),
-            "rms_e1_after_5s_2": _r(rms[1]), "violated": "yes" if r.violated() else "no",
-            "first_violation_s": "" if fv is None else _r(fv), "max_abs_tau_1": _r(tau[0]), "max_abs_tau_2": _r(tau[1]),
-            "ripple": _r(ripple(r)), "wall_seconds": round(r.wall_seconds, 2),
-        })
+        rows.append(
+            {
+                "case": case.id,
+                "controller": case.controller,
+                "constrained": case.constrained,
+                "gain": case.gain,
+                "disturbance": case.disturbance,
+                "status": r.status,
+                "max_abs_e1_1": _r(e[0]),
+                "max_abs_e1_2": _r(e[1]),
+                "rms_e1_after_5s_1": _r(rms[0]),
+                "rms_e1_after_5s_2": _r(rms[1]),
+                "violated": "yes" if r.violated() else "no",
+                "first_violation_s": "" if fv is None else _r(fv),
+                "max_abs_tau_1": _r(tau[0]),
+                "max_abs_tau_2": _r(tau[1]),
+                "ripple": _r(ripple(r)),
+                "wall_seconds": round(r.wall_seconds, 2),
+            }
+        )
     return rows
 
 
@@ -471,8 +611,15 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def write_report(results: Mapping[str, SimulationResult], claims: list[Claim], figures: list[Path], path: Path,
-                 *, wall_seconds: float, duration: float) -> Path:
+def write_report(
+    results: Mapping[str, SimulationResult],
+    claims: list[Claim],
+    figures: list[Path],
+    path: Path,
+    *,
+    wall_seconds: float,
+    duration: float,
+) -> Path:
     """Write ``REPORT.md``: claims, summary, figures and the choices made."""
     rows = summary_rows(results)
     lines = [
@@ -496,9 +643,16 @@ def write_report(results: Mapping[str, SimulationResult], claims: list[Claim], f
         lines.append(
             f"| {row['case']} | {row['status']} | {row['max_abs_e1_1']:.3g}, {row['max_abs_e1_2']:.3g} | "
             f"{row['rms_e1_after_5s_1']:.3g}, {row['rms_e1_after_5s_2']:.3g} | {row['violated']} | "
-            f"{row['first_violation_s']} | {row['max_abs_tau_1']:.3g}, {row['max_abs_tau_2']:.3g} | {row['ripple']:.3g} |")
-    lines += ["", "Case names: mb/sf/of = model-based/state-feedback/output-feedback, c/u = constrained/unconstrained, "
-              "g = gain, nodis = without the disturbance.", "", "## Figures", ""]
+            f"{row['first_violation_s']} | {row['max_abs_tau_1']:.3g}, {row['max_abs_tau_2']:.3g} | {row['ripple']:.3g} |"
+        )
+    lines += [
+        "",
+        "Case names: mb/sf/of = model-based/state-feedback/output-feedback, c/u = constrained/unconstrained, "
+        "g = gain, nodis = without the disturbance.",
+        "",
+        "## Figures",
+        "",
+    ]
     for p in figures:
         lines.append(f"![{p.stem}]({p.name})")
         lines.append("")
@@ -535,8 +689,15 @@ class Reproduction:
         return all(c.holds for c in self.claims)
 
 
-def reproduce(out: str | os.PathLike[str] = "results", *, jobs: int | None = None, duration: float = DURATION,
-              dt: float = DT, fmt: str = "png", show_progress: bool = True) -> Reproduction:
+def reproduce(
+    out: str | os.PathLike[str] = "results",
+    *,
+    jobs: int | None = None,
+    duration: float = DURATION,
+    dt: float = DT,
+    fmt: str = "png",
+    show_progress: bool = True,
+) -> Reproduction:
     """Run the paper's cases and write figures 5-14, summary.csv, claims.json and REPORT.md.
 
     Args:

@@ -42,7 +42,9 @@ class Plant:
 
     def __post_init__(self) -> None:
         if not isinstance(self.deadzone, Deadzone):
-            raise ConfigurationError(f"deadzone must be a Deadzone (NonlinearDeadzone, LinearDeadzone, NoDeadzone), got {self.deadzone!r}")
+            raise ConfigurationError(
+                f"deadzone must be a Deadzone (NonlinearDeadzone, LinearDeadzone, NoDeadzone), got {self.deadzone!r}"
+            )
         if not isinstance(self.disturbance, Disturbance):
             raise ConfigurationError(f"disturbance must be a Disturbance, got {self.disturbance!r}")
         n = self.robot.n
@@ -74,5 +76,9 @@ class Plant:
         from ._serial import to_plain
 
         damping = self.damping if isinstance(self.damping, bool) else np.asarray(self.damping).tolist()
-        return {**self.robot.spec(), "deadzone": to_plain(self.deadzone),
-                "disturbance": to_plain(self.disturbance), "damping": damping}
+        return {
+            **self.robot.spec(),
+            "deadzone": to_plain(self.deadzone),
+            "disturbance": to_plain(self.disturbance),
+            "damping": damping,
+        }

@@ -15,8 +15,15 @@ from .result import SimulationResult
 __all__ = ["plot_error", "plot_torque", "plot_tracking", "plot_weight_norms"]
 
 _COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
-_STYLE = {"font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "legend.fontsize": 7,
-          "xtick.labelsize": 7, "ytick.labelsize": 7, "lines.linewidth": 1.0}
+_STYLE = {
+    "font.size": 8,
+    "axes.titlesize": 8,
+    "axes.labelsize": 8,
+    "legend.fontsize": 7,
+    "xtick.labelsize": 7,
+    "ytick.labelsize": 7,
+    "lines.linewidth": 1.0,
+}
 
 
 def _styled(func):  # noqa: ANN001, ANN202
@@ -29,6 +36,7 @@ def _styled(func):  # noqa: ANN001, ANN202
 
         with matplotlib.rc_context(_STYLE):
             return func(*args, **kwargs)
+
     return wrapper
 
 
@@ -42,10 +50,26 @@ def _figure(rows: int, title: str | None, width: float = 3.5, height: float = 1.
     return fig, axes
 
 
-def _legend(fig, ax, ncol: int = 3) -> None:  # noqa: ANN001
+def _legend(fig, ax) -> None:  # noqa: ANN001
+    """One legend below the panels, with as many columns as fit the figure's width."""
     handles, labels = ax.get_legend_handles_labels()
     if handles:
-        fig.legend(handles, labels, loc="outside lower center", ncol=min(ncol, len(handles)), frameon=False)
+        width_chars = fig.get_figwidth() * 72 / 7 * 1.6  # 7 pt text, ~0.6 em per character
+        ncol = max(1, min(len(handles), int(width_chars // (max(len(lab) for lab in labels) + 6))))
+        fig.legend(handles, labels, loc="outside lower center", ncol=ncol, frameon=False)
+
+
+def _colour(label: str, k: int) -> str:
+    """The same colour for a controller in every figure."""
+    for key, c in (
+        ("model-based", _COLOURS[0]),
+        ("state-feedback", _COLOURS[1]),
+        ("output-feedback", _COLOURS[2]),
+        ("pd", _COLOURS[3]),
+    ):
+        if label.startswith(key):
+            return c
+    return _COLOURS[k % len(_COLOURS)]
 
 
 def _labels(results: Sequence[SimulationResult], labels: Sequence[str] | None) -> list[str]:
@@ -53,7 +77,9 @@ def _labels(results: Sequence[SimulationResult], labels: Sequence[str] | None) -
         if len(labels) != len(results):
             raise ValueError(f"got {len(labels)} labels for {len(results)} results")
         return list(labels)
-    return [r.config.get("label") or r.config.get("controller", {}).get("type", f"run {i}") for i, r in enumerate(results)]
+    return [
+        r.config.get("label") or r.config.get("controller", {}).get("type", f"run {i}") for i, r in enumerate(results)
+    ]
 
 
 def _unit(results: Sequence[SimulationResult], j: int) -> str:
@@ -65,14 +91,18 @@ def _joint_name(r: SimulationResult, j: int) -> str:
     return r.joint_names[j] if j < len(r.joint_names) else f"joint {j + 1}"
 
 
-def _inset(ax, window: tuple[float, float], draw) -> None:  # noqa: ANN001
-    """A zoomed inset over ``window`` (time), drawn by ``draw(inset_axes)``."""
+def _inset(ax, title: str, *, indicate: bool = True):  # noqa: ANN001, ANN202
+    """An inset in the upper right of ``ax`` (with the zoomed region marked)."""
+    from matplotlib.ticker import MaxNLocator
+
     ins = ax.inset_axes((0.6, 0.56, 0.38, 0.4))
-    draw(ins)
-    ins.set_xlim(*window)
     ins.tick_params(labelsize=5)
-    ins.set_title(f"zoom: t in [{window[0]:.3g}, {window[1]:.3g}] s", fontsize=5, pad=1)
-    ax.indicate_inset_zoom(ins, edgecolor="0.4", alpha=0.6)
+    ins.xaxis.set_major_locator(MaxNLocator(3))
+    ins.yaxis.set_major_locator(MaxNLocator(3))
+    ins.set_title(title, fontsize=5, pad=1)
+    if indicate:
+        ax.indicate_inset_zoom(ins, edgecolor="0.4", alpha=0.6)
+    return ins
 
 
 def _zoom_window(r: SimulationResult) -> tuple[float, float]:
@@ -87,37 +117,63 @@ def _zoom_window(r: SimulationResult) -> tuple[float, float]:
     return (mid - half, mid + half)
 
 
+def _draw_tracking(a, results: Sequence[SimulationResult], labels: list[str], j: int) -> None:  # noqa: ANN001
+    r0 = results[0]
+    a.fill_between(
+        r0.t,
+        r0.qd[:, j] - r0.bound[j],
+        r0.qd[:, j] + r0.bound[j],
+        color="0.85",
+        lw=0,
+        label=f"q_d +- b (b = {r0.bound[j]:g})",
+    )
+    a.plot(r0.t, r0.qd[:, j], "k--", lw=0.8, label="q_d")
+    for k, r in enumerate(results):
+        a.plot(r.t, r.q[:, j], color=_colour(labels[k], k), label=labels[k])
+
+
+def _draw_errors(
+    a, results: Sequence[SimulationResult], labels: list[str], j: int, *, bound: bool, lw: float = 1.0
+) -> None:  # noqa: ANN001
+    for k, r in enumerate(results):
+        a.plot(r.t, r.e1[:, j], color=_colour(labels[k], k), label=labels[k], lw=lw)
+    if bound:
+        b = results[0].bound[j]
+        a.axhline(b, color="k", ls="--", lw=0.8, label="+-b")
+        a.axhline(-b, color="k", ls="--", lw=0.8)
+
+
 @_styled
-def plot_tracking(results: Sequence[SimulationResult], labels: Sequence[str] | None = None, *,
-                  title: str | None = None, inset: bool = True):  # noqa: ANN201
+def plot_tracking(
+    results: Sequence[SimulationResult],
+    labels: Sequence[str] | None = None,
+    *,
+    title: str | None = None,
+    inset: bool = True,
+):  # noqa: ANN201
     """q_i(t) of each result against q_d,i(t), with the band q_d +- b, one panel per joint.
 
     The curves lie on top of each other at full scale, so an inset zooms in on a window
-    where the band and the errors are visible.
+    around the slowest point of q_d, where the band and the errors are visible.
     """
     labels = _labels(results, labels)
     r0 = results[0]
     fig, axes = _figure(r0.n, title)
+    w0, w1 = _zoom_window(r0)
+    sel = (r0.t >= w0) & (r0.t <= w1)
     for j, ax in enumerate(axes):
-        def draw(a, j=j) -> None:  # noqa: ANN001
-            a.fill_between(r0.t, r0.qd[:, j] - r0.bound[j], r0.qd[:, j] + r0.bound[j], color="0.85", lw=0,
-                           label=f"q_d +- b (b = {r0.bound[j]:g})")
-            a.plot(r0.t, r0.qd[:, j], "k--", lw=0.8, label="q_d")
-            for k, r in enumerate(results):
-                a.plot(r.t, r.q[:, j], color=_COLOURS[k % len(_COLOURS)], label=labels[k])
-        draw(ax)
+        _draw_tracking(ax, results, labels, j)
         if inset:
-            w0, w1 = _zoom_window(r0)
-            sel = (r0.t >= w0) & (r0.t <= w1)
-
-            def draw_zoom(a, j=j, sel=sel) -> None:  # noqa: ANN001
-                draw(a, j)
-                lo = min(r.q[(r.t >= w0) & (r.t <= w1), j].min() for r in results)
-                hi = max(r.q[(r.t >= w0) & (r.t <= w1), j].max() for r in results)
-                lo = min(lo, (r0.qd[sel, j] - 1.3 * r0.bound[j]).min())
-                hi = max(hi, (r0.qd[sel, j] + 1.3 * r0.bound[j]).max())
-                a.set_ylim(lo, hi)
-            _inset(ax, (w0, w1), draw_zoom)
+            ins = _inset(ax, f"zoom: t in [{w0:.3g}, {w1:.3g}] s")
+            _draw_tracking(ins, results, labels, j)
+            lo = min(
+                min(r.q[(r.t >= w0) & (r.t <= w1), j].min() for r in results), (r0.qd[sel, j] - 1.3 * r0.bound[j]).min()
+            )
+            hi = max(
+                max(r.q[(r.t >= w0) & (r.t <= w1), j].max() for r in results), (r0.qd[sel, j] + 1.3 * r0.bound[j]).max()
+            )
+            ins.set_xlim(w0, w1)
+            ins.set_ylim(lo, hi)
         ax.set_ylabel(f"{_joint_name(r0, j)} [{_unit(results, j)}]")
     _legend(fig, axes[0])
     axes[-1].set_xlabel("t [s]")
@@ -125,8 +181,13 @@ def plot_tracking(results: Sequence[SimulationResult], labels: Sequence[str] | N
 
 
 @_styled
-def plot_error(results: Sequence[SimulationResult], labels: Sequence[str] | None = None, *,
-               title: str | None = None, inset: bool = True):  # noqa: ANN201
+def plot_error(
+    results: Sequence[SimulationResult],
+    labels: Sequence[str] | None = None,
+    *,
+    title: str | None = None,
+    inset: bool = True,
+):  # noqa: ANN201
     """Tracking errors e1_i(t) with the bound +-b_i, one panel per joint.
 
     When the errors are much smaller than b, an inset shows them at their own scale.
@@ -136,24 +197,15 @@ def plot_error(results: Sequence[SimulationResult], labels: Sequence[str] | None
     fig, axes = _figure(r0.n, title)
     for j, ax in enumerate(axes):
         b = r0.bound[j]
-
-        def draw(a, j=j, b=b) -> None:  # noqa: ANN001
-            for k, r in enumerate(results):
-                a.plot(r.t, r.e1[:, j], color=_COLOURS[k % len(_COLOURS)], label=labels[k])
-            a.axhline(b, color="k", ls="--", lw=0.8, label="+-b")
-            a.axhline(-b, color="k", ls="--", lw=0.8)
-        draw(ax)
+        _draw_errors(ax, results, labels, j, bound=True)
         emax = max(float(np.abs(r.e1[:, j]).max()) for r in results)
         top = max(1.2 * b, 1.1 * emax)
         ax.set_ylim(-top, top)
         if inset and emax < 0.3 * b:
-            t_end = float(r0.t[-1])
-
-            def draw_zoom(a, j=j, emax=emax) -> None:  # noqa: ANN001
-                for k, r in enumerate(results):
-                    a.plot(r.t, r.e1[:, j], color=_COLOURS[k % len(_COLOURS)], lw=0.6)
-                a.set_ylim(-1.1 * emax, 1.1 * emax)
-            _inset(ax, (0.0, t_end), draw_zoom)
+            ins = _inset(ax, f"to scale: +-{emax:.2g}", indicate=False)
+            _draw_errors(ins, results, labels, j, bound=False, lw=0.6)
+            ins.set_xlim(float(r0.t[0]), float(r0.t[-1]))
+            ins.set_ylim(-1.1 * emax, 1.1 * emax)
         ax.set_ylabel(f"e1 {_joint_name(r0, j)} [{_unit(results, j)}]")
     _legend(fig, axes[0])
     axes[-1].set_xlabel("t [s]")
@@ -161,8 +213,13 @@ def plot_error(results: Sequence[SimulationResult], labels: Sequence[str] | None
 
 
 @_styled
-def plot_torque(results: Sequence[SimulationResult], labels: Sequence[str] | None = None, *,
-                title: str | None = None, after_deadzone: bool = False):  # noqa: ANN201
+def plot_torque(
+    results: Sequence[SimulationResult],
+    labels: Sequence[str] | None = None,
+    *,
+    title: str | None = None,
+    after_deadzone: bool = False,
+):  # noqa: ANN201
     """Commanded torques tau_i(t) (or D(tau) with ``after_deadzone``), one panel per joint."""
     labels = _labels(results, labels)
     r0 = results[0]
@@ -170,7 +227,7 @@ def plot_torque(results: Sequence[SimulationResult], labels: Sequence[str] | Non
     for j, ax in enumerate(axes):
         for k, r in enumerate(results):
             y = r.dtau[:, j] if after_deadzone else r.tau[:, j]
-            ax.plot(r.t, y, color=_COLOURS[k % len(_COLOURS)], label=labels[k], lw=0.7)
+            ax.plot(r.t, y, color=_colour(labels[k], k), label=labels[k], lw=0.7)
         unit = "N" if _unit(results, j) == "m" else "N m"
         ax.set_ylabel(f"{'D(tau)' if after_deadzone else 'tau'} {_joint_name(r0, j)} [{unit}]")
     _legend(fig, axes[0])
@@ -179,8 +236,9 @@ def plot_torque(results: Sequence[SimulationResult], labels: Sequence[str] | Non
 
 
 @_styled
-def plot_weight_norms(results: Sequence[SimulationResult], labels: Sequence[str] | None = None, *,
-                      title: str | None = None):  # noqa: ANN201
+def plot_weight_norms(
+    results: Sequence[SimulationResult], labels: Sequence[str] | None = None, *, title: str | None = None
+):  # noqa: ANN201
     """Frobenius norms of the network weights, one panel per network (W, W_tau)."""
     with_nets = [(r, lab) for r, lab in zip(results, _labels(results, labels), strict=True) if r.weight_names]
     names: list[str] = []
@@ -191,7 +249,7 @@ def plot_weight_norms(results: Sequence[SimulationResult], labels: Sequence[str]
         ax = axes[j]
         for k, (r, lab) in enumerate(with_nets):
             if name in r.weight_names:
-                ax.plot(r.t, r.weight_norms[:, r.weight_names.index(name)], color=_COLOURS[k % len(_COLOURS)], label=lab)
+                ax.plot(r.t, r.weight_norms[:, r.weight_names.index(name)], color=_colour(lab, k), label=lab)
         ax.set_ylabel(f"||{name}||" + (" (dynamics)" if name == "W" else " (deadzone)"))
     if not names:
         axes[0].text(0.5, 0.5, "no network weights", ha="center", va="center", transform=axes[0].transAxes)

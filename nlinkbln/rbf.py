@@ -42,10 +42,14 @@ class RBFNetwork:
             raise ConfigurationError(f"RBF centres must be an (N, d) array with N >= 1, got shape {c.shape}")
         eta = np.asarray(self.eta, dtype=float)
         if eta.ndim > 1 or (eta.ndim == 1 and eta.size != c.shape[0]) or np.any(~np.isfinite(eta)) or np.any(eta <= 0):
-            raise ConfigurationError(f"RBF eta must be > 0, one number or one per node ({c.shape[0]}), got {self.eta!r}")
+            raise ConfigurationError(
+                f"RBF eta must be > 0, one number or one per node ({c.shape[0]}), got {self.eta!r}"
+            )
         sc = np.asarray(self.scale, dtype=float)
         if sc.ndim > 1 or (sc.ndim == 1 and sc.size != c.shape[1]) or np.any(~np.isfinite(sc)) or np.any(sc <= 0):
-            raise ConfigurationError(f"RBF scale must be > 0, one number or one per input ({c.shape[1]}), got {self.scale!r}")
+            raise ConfigurationError(
+                f"RBF scale must be > 0, one number or one per input ({c.shape[1]}), got {self.scale!r}"
+            )
         for name in ("centres", "eta", "scale"):
             object.__setattr__(self, name, as_tuple(getattr(self, name)))
 
@@ -61,13 +65,28 @@ class RBFNetwork:
         lo = np.broadcast_to(np.asarray(low, dtype=float), (dim,))
         hi = np.broadcast_to(np.asarray(high, dtype=float), (dim,))
         if per_axis < 1 or per_axis**dim > 100_000:
-            raise ConfigurationError(f"RBF grid of {per_axis}^{dim} nodes is not sensible; use 1..{int(100_000 ** (1 / dim))} per axis")
-        axes = [np.linspace(lo[j], hi[j], per_axis) if per_axis > 1 else np.array([0.5 * (lo[j] + hi[j])]) for j in range(dim)]
+            raise ConfigurationError(
+                f"RBF grid of {per_axis}^{dim} nodes is not sensible; use 1..{int(100_000 ** (1 / dim))} per axis"
+            )
+        axes = [
+            np.linspace(lo[j], hi[j], per_axis) if per_axis > 1 else np.array([0.5 * (lo[j] + hi[j])])
+            for j in range(dim)
+        ]
         return cls(centres=np.array(list(itertools.product(*axes))), eta=eta, scale=scale)
 
     @classmethod
-    def random(cls, dim: int, count: int, low: Any, high: Any, *, eta: float = 10.0, seed: int = 0,
-               method: str = "latin", scale: Any = 1.0) -> RBFNetwork:
+    def random(
+        cls,
+        dim: int,
+        count: int,
+        low: Any,
+        high: Any,
+        *,
+        eta: float = 10.0,
+        seed: int = 0,
+        method: str = "latin",
+        scale: Any = 1.0,
+    ) -> RBFNetwork:
         """Seeded random centres, ``method`` = ``"uniform"`` or ``"latin"`` (Latin hypercube)."""
         if count < 1:
             raise ConfigurationError(f"RBF count must be >= 1, got {count}")

@@ -54,7 +54,10 @@ def meshcat_server(timeout: float = SERVER_TIMEOUT) -> Iterator[str]:
     url = f"tcp://127.0.0.1:{_free_port()}"
     proc = subprocess.Popen(
         [sys.executable, "-u", "-m", "meshcat.servers.zmqserver", "--zmq-url", url],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        start_new_session=True,
     )
     try:
         _wait_ready(proc, timeout)
@@ -74,8 +77,10 @@ def _wait_ready(proc: subprocess.Popen, timeout: float) -> None:
     try:
         while time.monotonic() < deadline:
             if proc.poll() is not None:
-                raise RecordingError(f"the meshcat server exited with code {proc.returncode}: "
-                                     f"{seen.decode(errors='replace').strip()[-300:]}")
+                raise RecordingError(
+                    f"the meshcat server exited with code {proc.returncode}: "
+                    f"{seen.decode(errors='replace').strip()[-300:]}"
+                )
             if sel.select(timeout=0.1):
                 chunk = os.read(proc.stdout.fileno(), 4096)  # unbuffered: select sees every byte
                 seen += chunk
@@ -126,8 +131,16 @@ def _frames(result: SimulationResult, fps: float, speed: float) -> tuple[np.ndar
     return idx, times, t[idx]
 
 
-def record(result: str | os.PathLike[str] | SimulationResult, out: str | os.PathLike[str], *, fps: float = 30.0,
-           speed: float = 1.0, ghost: bool = True, path_line: bool = True, timeout: float = SERVER_TIMEOUT) -> dict[str, Any]:
+def record(
+    result: str | os.PathLike[str] | SimulationResult,
+    out: str | os.PathLike[str],
+    *,
+    fps: float = 30.0,
+    speed: float = 1.0,
+    ghost: bool = True,
+    path_line: bool = True,
+    timeout: float = SERVER_TIMEOUT,
+) -> dict[str, Any]:
     """Write ``out`` (HTML): the result's motion as a meshcat animation.
 
     Args:
@@ -184,8 +197,12 @@ def record(result: str | os.PathLike[str] | SimulationResult, out: str | os.Path
             qd_pin = np.array([robot.to_pinocchio(q) for q in res.qd[idx]])
             centre, radius, tip, tip_d = _extent(model, vmodel, q_pin, qd_pin)
             if path_line:
-                vis["paths/actual"].set_object(g.Line(g.PointsGeometry(tip.T), g.LineBasicMaterial(color=0xE8731A, linewidth=2)))
-                vis["paths/desired"].set_object(g.Line(g.PointsGeometry(tip_d.T), g.LineBasicMaterial(color=0x7FB2E5, linewidth=1)))
+                vis["paths/actual"].set_object(
+                    g.Line(g.PointsGeometry(tip.T), g.LineBasicMaterial(color=0xE8731A, linewidth=2))
+                )
+                vis["paths/desired"].set_object(
+                    g.Line(g.PointsGeometry(tip_d.T), g.LineBasicMaterial(color=0x7FB2E5, linewidth=1))
+                )
             _frame_camera(vis, centre, radius, tf)
             anim = meshcat.animation.Animation(default_framerate=fps)
             for k in range(len(idx)):
@@ -220,8 +237,9 @@ def record(result: str | os.PathLike[str] | SimulationResult, out: str | os.Path
     return {"frames": int(len(idx)), "bytes": out.stat().st_size, "seconds": time.perf_counter() - t0}
 
 
-def _extent(model: Any, vmodel: Any, q_pin: np.ndarray, qd_pin: np.ndarray
-            ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+def _extent(
+    model: Any, vmodel: Any, q_pin: np.ndarray, qd_pin: np.ndarray
+) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
     """Centre and radius of what the motion sweeps (frames and visuals), and the tip paths.
 
     The tip is the last visual of the outermost moving body (the paper arm's end mass, a
@@ -231,7 +249,9 @@ def _extent(model: Any, vmodel: Any, q_pin: np.ndarray, qd_pin: np.ndarray
 
     data = model.createData()
     gdata = vmodel.createData()
-    tip_gid = max(range(vmodel.ngeoms), key=lambda i: (vmodel.geometryObjects[i].parentJoint, i)) if vmodel.ngeoms else None
+    tip_gid = (
+        max(range(vmodel.ngeoms), key=lambda i: (vmodel.geometryObjects[i].parentJoint, i)) if vmodel.ngeoms else None
+    )
     pts, tip, tip_d = [], [], []
     for qs, store in ((q_pin, tip), (qd_pin, tip_d)):
         for q in qs:
@@ -241,7 +261,11 @@ def _extent(model: Any, vmodel: Any, q_pin: np.ndarray, qd_pin: np.ndarray
             pos = [data.oMf[i].translation for i in range(model.nframes)]
             pos += [gdata.oMg[i].translation for i in range(vmodel.ngeoms)]
             pts.append(np.array(pos))
-            store.append(gdata.oMg[tip_gid].translation.copy() if tip_gid is not None else data.oMf[model.nframes - 1].translation.copy())
+            store.append(
+                gdata.oMg[tip_gid].translation.copy()
+                if tip_gid is not None
+                else data.oMf[model.nframes - 1].translation.copy()
+            )
     allp = np.concatenate(pts)
     lo, hi = allp.min(axis=0), allp.max(axis=0)
     centre = 0.5 * (lo + hi)
@@ -261,7 +285,9 @@ def _frame_camera(vis: Any, centre: np.ndarray, radius: float, tf: Any) -> None:
     d = 1.9 * radius
     direction = np.array([0.35, -1.0, 0.45])
     direction = direction / np.linalg.norm(direction) * d
-    vis["/Cameras/default/rotated/<object>"].set_property("position", [float(direction[0]), float(direction[2]), float(-direction[1])])
+    vis["/Cameras/default/rotated/<object>"].set_property(
+        "position", [float(direction[0]), float(direction[2]), float(-direction[1])]
+    )
     vis["/Grid"].set_property("visible", False)
     vis["/Axes"].set_property("visible", False)
 
@@ -269,5 +295,5 @@ def _frame_camera(vis: Any, centre: np.ndarray, radius: float, tf: Any) -> None:
 def _title(html: str, title: str) -> str:
     if "<title>" in html:
         head, rest = html.split("<title>", 1)
-        return head + "<title>" + title + rest[rest.index("</title>"):]
+        return head + "<title>" + title + rest[rest.index("</title>") :]
     return html.replace("<head>", f"<head><title>{title}</title>", 1)

@@ -164,10 +164,16 @@ class SimulationResult:
         path.parent.mkdir(parents=True, exist_ok=True)
         meta = {
             "format": _FORMAT,
-            "status": self.status, "t_end": self.t_end, "message": self.message,
-            "constrained": self.constrained, "weight_names": self.weight_names,
-            "joint_names": self.joint_names, "config": self.config,
-            "wall_seconds": self.wall_seconds, "steps": self.steps, "versions": self.versions,
+            "status": self.status,
+            "t_end": self.t_end,
+            "message": self.message,
+            "constrained": self.constrained,
+            "weight_names": self.weight_names,
+            "joint_names": self.joint_names,
+            "config": self.config,
+            "wall_seconds": self.wall_seconds,
+            "steps": self.steps,
+            "versions": self.versions,
             "metrics": self.summary(),
         }
         arrays = {name: np.asarray(getattr(self, name)) for name in _ARRAYS}
@@ -211,4 +217,3 @@ class SimulationResult:
 
 def _nan_to_none(a: np.ndarray) -> list[float | None]:
     return [None if not np.isfinite(v) else float(v) for v in a]
-

@@ -148,8 +148,9 @@ class RobotModel:
                 jid = model.getJointId(name)
                 q_ref[model.joints[jid].idx_q] = value
             model = pin.buildReducedModel(model, ids, q_ref)
-        return cls(model=model, source=source or str(urdf), urdf_path=urdf.resolve(),
-                   package_dirs=dirs, locked_joints=locked)
+        return cls(
+            model=model, source=source or str(urdf), urdf_path=urdf.resolve(), package_dirs=dirs, locked_joints=locked
+        )
 
     @classmethod
     def builtin(cls, name: str, *, locked_joints: Sequence[str] | Mapping[str, float] = ()) -> RobotModel:
@@ -274,14 +275,18 @@ class RobotModel:
         lines = [f"{self.source}: {self.n} actuated joints (URDF {self.urdf_path})"]
         if self.locked_joints:
             lines.append("locked: " + ", ".join(f"{k}={v:g}" for k, v in self.locked_joints.items()))
-        lines.append(f"{'joint':<24}{'type':<12}{'lower':>9}{'upper':>9}{'vel':>8}{'effort':>9}{'damping':>9}{'mass kg':>9}")
+        lines.append(
+            f"{'joint':<24}{'type':<12}{'lower':>9}{'upper':>9}{'vel':>8}{'effort':>9}{'damping':>9}{'mass kg':>9}"
+        )
         for j in self.joints:
             lines.append(
                 f"{j.name:<24}{j.kind:<12}{j.lower:>9.3g}{j.upper:>9.3g}{j.velocity_limit:>8.3g}"
                 f"{j.effort_limit:>9.3g}{j.damping:>9.3g}{j.child_mass:>9.3g}"
             )
         total = sum(self.model.inertias[i].mass for i in range(1, self.model.njoints))
-        lines.append(f"total moving mass {total:.3f} kg, gravity {tuple(float(g) for g in self.model.gravity.linear)} m/s^2")
+        lines.append(
+            f"total moving mass {total:.3f} kg, gravity {tuple(float(g) for g in self.model.gravity.linear)} m/s^2"
+        )
         return "\n".join(lines)
 
     def _joint_infos(self) -> list[JointInfo]:
@@ -296,12 +301,19 @@ class RobotModel:
             else:
                 kind = "prismatic" if short in _PRISMATIC else "revolute"
                 lo, hi = float(m.lowerPositionLimit[iq]), float(m.upperPositionLimit[iq])
-            out.append(JointInfo(
-                name=m.names[jid], kind=kind, lower=lo, upper=hi,
-                velocity_limit=float(m.velocityLimit[iv]), effort_limit=float(m.effortLimit[iv]),
-                damping=float(m.damping[iv]), friction=float(m.friction[iv]),
-                child_mass=float(m.inertias[jid].mass),
-            ))
+            out.append(
+                JointInfo(
+                    name=m.names[jid],
+                    kind=kind,
+                    lower=lo,
+                    upper=hi,
+                    velocity_limit=float(m.velocityLimit[iv]),
+                    effort_limit=float(m.effortLimit[iv]),
+                    damping=float(m.damping[iv]),
+                    friction=float(m.friction[iv]),
+                    child_mass=float(m.inertias[jid].mass),
+                )
+            )
         return out
 
 
@@ -313,7 +325,8 @@ def example_robot_names(*, fixed_base_only: bool = True) -> list[str]:
     except ImportError:  # pragma: no cover - a dependency
         return []
     return sorted(
-        name for name, loader in ROBOTS.items()
+        name
+        for name, loader in ROBOTS.items()
         if getattr(loader, "urdf_filename", "") and not (fixed_base_only and loader.free_flyer)
     )
 
@@ -402,8 +415,7 @@ def _check_joint_kinds(model: Any, urdf: Path) -> None:
         short = model.joints[jid].shortname()
         if short not in _REVOLUTE + _CONTINUOUS + _PRISMATIC or model.joints[jid].nv != 1:
             raise RobotModelError(
-                f"{urdf}: joint {model.names[jid]!r} ({short}) is not a one-DoF revolute, "
-                "continuous or prismatic joint"
+                f"{urdf}: joint {model.names[jid]!r} ({short}) is not a one-DoF revolute, continuous or prismatic joint"
             )
 
 

@@ -27,7 +27,9 @@ __all__ = ["build_program", "evaluate", "simulate", "validate_run"]
 DIVERGENCE_Q = K.DIVERGENCE_Q
 
 
-def build_program(plant: Plant, controller: Controller, reference: Reference, *, duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def build_program(
+    plant: Plant, controller: Controller, reference: Reference, *, duration: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pack plant, controller and reference into the kernels' (w, ix, fp). Validates all."""
     robot = plant.robot
     n = robot.n
@@ -74,13 +76,17 @@ def validate_run(
     if not isinstance(plant, Plant):
         raise ConfigurationError(f"plant must be a Plant, got {type(plant).__name__}")
     if not isinstance(controller, Controller):
-        raise ConfigurationError(f"controller must be a Controller (ModelBased, StateFeedback, ...), got {type(controller).__name__}")
+        raise ConfigurationError(
+            f"controller must be a Controller (ModelBased, StateFeedback, ...), got {type(controller).__name__}"
+        )
     reference = Sinusoid.paper() if reference is None else reference
     if not isinstance(reference, Reference):
         if callable(reference):
             reference = FunctionReference(reference)
         else:
-            raise ConfigurationError(f"reference must be a Reference or a callable t -> (q_d, dq_d, ddq_d), got {reference!r}")
+            raise ConfigurationError(
+                f"reference must be a Reference or a callable t -> (q_d, dq_d, ddq_d), got {reference!r}"
+            )
     duration = positive_scalar("duration", duration)
     dt = positive_scalar("dt", dt)
     if dt > duration:
@@ -146,14 +152,14 @@ def evaluate(
     w, ix, fp = build_program(plant, controller, reference, duration=max(float(t), 1.0))
     nz = controller.state_size(n)
     y0 = ix[K.W_Y0]
-    w[y0:y0 + n], w[y0 + n:y0 + 2 * n] = q, dq
-    w[y0 + 2 * n:y0 + 2 * n + nz] = controller.initial_state(n, q, dq) if z is None else np.asarray(z, dtype=float)
+    w[y0 : y0 + n], w[y0 + n : y0 + 2 * n] = q, dq
+    w[y0 + 2 * n : y0 + 2 * n + nz] = controller.initial_state(n, q, dq) if z is None else np.asarray(z, dtype=float)
     if tau_prev is not None:
-        w[ix[K.W_TAUH]:ix[K.W_TAUH] + n] = per_joint("tau_prev", tau_prev, n)
+        w[ix[K.W_TAUH] : ix[K.W_TAUH] + n] = per_joint("tau_prev", tau_prev, n)
     if reference.kind == K.REF_EXTERNAL:
-        w[ix[K.W_REF]:ix[K.W_REF] + 3 * n] = np.concatenate(reference(float(t), n))
+        w[ix[K.W_REF] : ix[K.W_REF] + 3 * n] = np.concatenate(reference(float(t), n))
     robot = plant.robot
-    qp = w[ix[K.W_QP]:ix[K.W_QP] + robot.model.nq]
+    qp = w[ix[K.W_QP] : ix[K.W_QP] + robot.model.nq]
     if controller.mode == K.MODE_RBF:
         flag = K.rbf_stage(0, float(t), 1e-4, w, ix, fp, np.zeros(n))
     else:
@@ -161,7 +167,7 @@ def evaluate(
         if controller.mode == K.MODE_PD:
             R, C = pin.computeGeneralizedGravity(robot.model, robot.data, qp), np.zeros((n, n))
         else:
-            dal = w[ix[K.W_T] + K.T_DAL * n:ix[K.W_T] + (K.T_DAL + 1) * n]
+            dal = w[ix[K.W_T] + K.T_DAL * n : ix[K.W_T] + (K.T_DAL + 1) * n]
             R = pin.rnea(robot.model, robot.data, qp, dq, dal)
             C = pin.computeCoriolisMatrix(robot.model, robot.data, qp, dq)
         flag |= K.model_stage(0, float(t), 1e-4, w, ix, fp, R, C)
@@ -170,14 +176,20 @@ def evaluate(
         raise ConfigurationError(
             f"e1 = {e1.tolist()} is outside the barrier's domain |e1| < b = {controller.bound(n).tolist()}"
         )
-    u = w[ix[K.W_U]:ix[K.W_U] + n]
-    aux = w[ix[K.W_AUX]:ix[K.W_AUX] + K.N_AUX * n].reshape(K.N_AUX, n).copy()
+    u = w[ix[K.W_U] : ix[K.W_U] + n]
+    aux = w[ix[K.W_AUX] : ix[K.W_AUX] + K.N_AUX * n].reshape(K.N_AUX, n).copy()
     ks = ix[K.W_K]
     return {
-        "tau": aux[K.A_TAU], "dtau": aux[K.A_DTAU], "e1": aux[K.A_E1], "e2": aux[K.A_E2],
-        "barrier": aux[K.A_BAR], "qd": aux[K.A_QD], "dqd": aux[K.A_DQD], "fdis": aux[K.A_FDIS],
+        "tau": aux[K.A_TAU],
+        "dtau": aux[K.A_DTAU],
+        "e1": aux[K.A_E1],
+        "e2": aux[K.A_E2],
+        "barrier": aux[K.A_BAR],
+        "qd": aux[K.A_QD],
+        "dqd": aux[K.A_DQD],
+        "fdis": aux[K.A_FDIS],
         "ddq": pin.aba(robot.model, robot.data, qp, dq, u).copy(),
-        "zdot": w[ks + 2 * n:ks + 2 * n + nz].copy(),
+        "zdot": w[ks + 2 * n : ks + 2 * n + nz].copy(),
     }
 
 
@@ -225,7 +237,8 @@ def simulate(
         ConfigurationError: Bad duration, dt, initial state, or a start outside the bound.
     """
     reference, duration, dt, q0, dq0, record_every = validate_run(
-        plant, controller, reference, duration=duration, dt=dt, q0=q0, dq0=dq0, record_every=record_every)
+        plant, controller, reference, duration=duration, dt=dt, q0=q0, dq0=dq0, record_every=record_every
+    )
     robot = plant.robot
     n = robot.n
     bound = controller.bound(n)
@@ -233,22 +246,25 @@ def simulate(
     nz = controller.state_size(n)
     ny = 2 * n + nz
     y0 = ix[K.W_Y0]
-    w[y0:y0 + n] = q0
-    w[y0 + n:y0 + 2 * n] = dq0
-    w[y0 + 2 * n:y0 + ny] = controller.initial_state(n, q0, dq0)
+    w[y0 : y0 + n] = q0
+    w[y0 + n : y0 + 2 * n] = dq0
+    w[y0 + 2 * n : y0 + ny] = controller.initial_state(n, q0, dq0)
 
     nsteps = int(math.ceil(duration / dt - 1e-9))
     nrec = nsteps // record_every + 2
     rec = _Recorder(nrec, n, nz, controller)
     t_start = time.perf_counter()
-    status, t_stop, message = _run(plant, controller, reference, w, ix, fp, dt, nsteps, record_every,
-                                   rec, progress, stop_on_violation, duration)
+    status, t_stop, message = _run(
+        plant, controller, reference, w, ix, fp, dt, nsteps, record_every, rec, progress, stop_on_violation, duration
+    )
     wall = time.perf_counter() - t_start
 
     config = {
         "plant": plant.config(),
         "controller": to_plain(controller),
-        "reference": to_plain(reference) if not isinstance(reference, FunctionReference) else {"type": "FunctionReference", "fn": repr(reference.fn)},
+        "reference": to_plain(reference)
+        if not isinstance(reference, FunctionReference)
+        else {"type": "FunctionReference", "fn": repr(reference.fn)},
         "duration": duration,
         "dt": dt,
         "q0": q0.tolist(),
@@ -259,10 +275,17 @@ def simulate(
         **(metadata or {}),
     }
     return rec.result(
-        status=status, t_end=t_stop, message=message, config=config, bound=bound,
-        constrained=controller.constrained, joint_names=list(robot.joint_names),
-        wall_seconds=wall, steps=rec.steps, versions=package_versions(),
-        z_final=w[y0 + 2 * n:y0 + ny].copy(),
+        status=status,
+        t_end=t_stop,
+        message=message,
+        config=config,
+        bound=bound,
+        constrained=controller.constrained,
+        joint_names=list(robot.joint_names),
+        wall_seconds=wall,
+        steps=rec.steps,
+        versions=package_versions(),
+        z_final=w[y0 + 2 * n : y0 + ny].copy(),
     )
 
 
@@ -283,9 +306,9 @@ class _Recorder:
         k, n = self.k, self.n
         y0 = ix[K.W_Y0]
         self.t[k] = t
-        self.y[k] = w[y0:y0 + 2 * n]
-        self.aux[k] = w[ix[K.W_AUX]:ix[K.W_AUX] + K.N_AUX * n].reshape(K.N_AUX, n)
-        z = w[y0 + 2 * n:]
+        self.y[k] = w[y0 : y0 + 2 * n]
+        self.aux[k] = w[ix[K.W_AUX] : ix[K.W_AUX] + K.N_AUX * n].reshape(K.N_AUX, n)
+        z = w[y0 + 2 * n :]
         for b, (_, sl) in enumerate(self.blocks):
             self.wn[k, b] = np.linalg.norm(z[sl])
         self.k += 1
@@ -294,11 +317,20 @@ class _Recorder:
         m, n = self.k, self.n
         a = self.aux[:m]
         return SimulationResult(
-            t=self.t[:m].copy(), q=self.y[:m, :n].copy(), dq=self.y[:m, n:].copy(),
-            qd=a[:, K.A_QD].copy(), dqd=a[:, K.A_DQD].copy(), e1=a[:, K.A_E1].copy(), e2=a[:, K.A_E2].copy(),
-            tau=a[:, K.A_TAU].copy(), dtau=a[:, K.A_DTAU].copy(), fdis=a[:, K.A_FDIS].copy(),
-            dq_hat=a[:, K.A_X2].copy(), weight_norms=self.wn[:m].copy(),
-            weight_names=[name for name, _ in self.blocks], **kw,
+            t=self.t[:m].copy(),
+            q=self.y[:m, :n].copy(),
+            dq=self.y[:m, n:].copy(),
+            qd=a[:, K.A_QD].copy(),
+            dqd=a[:, K.A_DQD].copy(),
+            e1=a[:, K.A_E1].copy(),
+            e2=a[:, K.A_E2].copy(),
+            tau=a[:, K.A_TAU].copy(),
+            dtau=a[:, K.A_DTAU].copy(),
+            fdis=a[:, K.A_FDIS].copy(),
+            dq_hat=a[:, K.A_X2].copy(),
+            weight_norms=self.wn[:m].copy(),
+            weight_names=[name for name, _ in self.blocks],
+            **kw,
         )
 
 
@@ -319,25 +351,37 @@ def _entry_point(kernel: Any, example_args: tuple[Any, ...]) -> Any:
         return kernel
 
 
-def _run(plant: Plant, controller: Controller, reference: Reference, w: np.ndarray, ix: np.ndarray, fp: np.ndarray,
-         dt: float, nsteps: int, record_every: int, rec: _Recorder, progress: Callable[[float, float], None] | None,
-         stop_on_violation: bool, duration: float) -> tuple[str, float, str]:
+def _run(
+    plant: Plant,
+    controller: Controller,
+    reference: Reference,
+    w: np.ndarray,
+    ix: np.ndarray,
+    fp: np.ndarray,
+    dt: float,
+    nsteps: int,
+    record_every: int,
+    rec: _Recorder,
+    progress: Callable[[float, float], None] | None,
+    stop_on_violation: bool,
+    duration: float,
+) -> tuple[str, float, str]:
     """The integration loop: per RK stage one kernel call and one ABA call (hot path)."""
     robot = plant.robot
     model, data = robot.model, robot.data
     n = robot.n
     ys = ix[K.W_YS]
-    qp = w[ix[K.W_QP]:ix[K.W_QP] + robot.model.nq]
-    dqs = w[ys + n:ys + 2 * n]
-    u = w[ix[K.W_U]:ix[K.W_U] + n]
-    refbuf = w[ix[K.W_REF]:ix[K.W_REF] + 3 * n]
+    qp = w[ix[K.W_QP] : ix[K.W_QP] + robot.model.nq]
+    dqs = w[ys + n : ys + 2 * n]
+    u = w[ix[K.W_U] : ix[K.W_U] + n]
+    refbuf = w[ix[K.W_REF] : ix[K.W_REF] + 3 * n]
     external = reference.kind == K.REF_EXTERNAL
     model_mode = controller.mode != K.MODE_RBF
     aba = pin.aba
     rnea, cor, grav = pin.rnea, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity
     pd_mode = controller.mode == K.MODE_PD
     no_c = np.zeros((n, n))
-    dal = w[ix[K.W_T] + K.T_DAL * n:ix[K.W_T] + (K.T_DAL + 1) * n]
+    dal = w[ix[K.W_T] + K.T_DAL * n : ix[K.W_T] + (K.T_DAL + 1) * n]
     rbf_stage = _entry_point(K.rbf_stage, (0, 0.0, dt, w, ix, fp, np.zeros(n)))
     prepare = _entry_point(K.model_prepare, (0, 0.0, dt, w, ix, fp, np.zeros(n)))
     model_stage = _entry_point(K.model_stage, (0, 0.0, dt, w, ix, fp, np.zeros(n), np.zeros((n, n))))

@@ -37,7 +37,7 @@ class Reference:
         ix[K.I_N], ix[K.I_REFKIND], ix[K.I_NREF], ix[K.F_REF] = n, self.kind, tab.shape[0], 0
         out = np.zeros(3 * n)
         K.reference(tab.ravel(), ix, out, float(t), 0, n, 2 * n)
-        return out[:n].copy(), out[n:2 * n].copy(), out[2 * n:].copy()
+        return out[:n].copy(), out[n : 2 * n].copy(), out[2 * n :].copy()
 
     def sample(self, t: np.ndarray, n: int) -> RefTriple:
         """Evaluate at many times: three arrays of shape (len(t), n)."""
@@ -80,8 +80,9 @@ class Sinusoid(Reference):
         return cls(amplitude=0.1, frequency=0.5)
 
     def table(self, n: int) -> np.ndarray:  # noqa: D102
-        return np.array([per_joint(f"reference {k}", getattr(self, k), n)
-                         for k in ("offset", "amplitude", "frequency", "phase")])
+        return np.array(
+            [per_joint(f"reference {k}", getattr(self, k), n) for k in ("offset", "amplitude", "frequency", "phase")]
+        )
 
 
 @register

@@ -24,7 +24,9 @@ def run(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
 
 
 def test_simulate_writes_result_summary_and_plots(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    code, _, err = run(capsys, "simulate", "--controller", "output-feedback", "--duration", "0.2", "--out", str(tmp_path), "--quiet")
+    code, _, err = run(
+        capsys, "simulate", "--controller", "output-feedback", "--duration", "0.2", "--out", str(tmp_path), "--quiet"
+    )
     assert code == 0, err
     r = nb.SimulationResult.load(tmp_path / "result.npz")
     assert r.status == "completed" and r.t[-1] == pytest.approx(0.2)
@@ -43,13 +45,34 @@ def test_paper_defaults(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     exp = nb.experiment.Experiment.from_toml(out)
     c = exp.controller
     assert isinstance(c, nb.StateFeedback) and c.k1 == 5.0 and c.K2 == 5.0 and c.barrier == nb.LogBarrier(0.005)
-    assert exp.duration == 20.0 and isinstance(exp.deadzone, nb.NonlinearDeadzone) and exp.reference == nb.Sinusoid.paper()
+    assert (
+        exp.duration == 20.0 and isinstance(exp.deadzone, nb.NonlinearDeadzone) and exp.reference == nb.Sinusoid.paper()
+    )
 
 
 def test_flags_override(capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = run(capsys, "simulate", "--controller", "model-based", "--unconstrained", "--bound", "0.01",
-                       "--k1", "7", "--k2", "8,9", "--deadzone", "none", "--disturbance", "none", "--dt", "5e-5",
-                       "--duration", "3", "--print-config")
+    code, out, _ = run(
+        capsys,
+        "simulate",
+        "--controller",
+        "model-based",
+        "--unconstrained",
+        "--bound",
+        "0.01",
+        "--k1",
+        "7",
+        "--k2",
+        "8,9",
+        "--deadzone",
+        "none",
+        "--disturbance",
+        "none",
+        "--dt",
+        "5e-5",
+        "--duration",
+        "3",
+        "--print-config",
+    )
     assert code == 0
     exp = nb.experiment.Experiment.from_toml(out)
     c = exp.controller
@@ -58,13 +81,29 @@ def test_flags_override(capsys: pytest.CaptureFixture[str]) -> None:
     assert exp.dt == 5e-5 and exp.duration == 3.0
 
 
-def test_toml_round_trip_gives_the_same_run(tmp_path: Path, capsys: pytest.CaptureFixture[str], prismatic_urdf: Path) -> None:
+def test_toml_round_trip_gives_the_same_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], prismatic_urdf: Path
+) -> None:
     code, out, _ = run(capsys, "simulate", "--robot", str(prismatic_urdf), "--duration", "0.1", "--print-config")
     assert code == 0
     cfg = tmp_path / "exp.toml"
     cfg.write_text(out)
     a, b = tmp_path / "a", tmp_path / "b"
-    assert run(capsys, "simulate", "--robot", str(prismatic_urdf), "--duration", "0.1", "--out", str(a), "--no-plots", "--quiet")[0] == 0
+    assert (
+        run(
+            capsys,
+            "simulate",
+            "--robot",
+            str(prismatic_urdf),
+            "--duration",
+            "0.1",
+            "--out",
+            str(a),
+            "--no-plots",
+            "--quiet",
+        )[0]
+        == 0
+    )
     assert run(capsys, "simulate", "--config", str(cfg), "--out", str(b), "--no-plots", "--quiet")[0] == 0
     ra, rb = nb.SimulationResult.load(a / "result.npz"), nb.SimulationResult.load(b / "result.npz")
     np.testing.assert_array_equal(ra.q, rb.q)
@@ -79,25 +118,30 @@ def _write(tmp_path: Path, name: str, text: str) -> str:
     return str(p)
 
 
-@pytest.mark.parametrize(("args", "msg"), [
-    (["simulate", "--robot", "/nonexistent/arm.urdf", "--out", "x"], "does not exist"),
-    (["simulate", "--robot", "robotnik", "--out", "x"], "unknown robot 'robotnik'"),
-    (["simulate", "--dt", "0", "--out", "x"], "dt must be a finite number > 0"),
-    (["simulate", "--dt=-1e-4", "--out", "x"], "dt must be a finite number > 0"),
-    (["simulate", "--dt", "fast", "--out", "x"], "argument --dt: invalid float value: 'fast'"),
-    (["simulate", "--k1", "a,b", "--out", "x"], "expected a number or comma-separated numbers"),
-    (["simulate", "--bound", "0", "--out", "x"], "bound b must be > 0"),
-    (["simulate", "--bound=-0.1", "--out", "x"], "bound b must be > 0"),
-    (["simulate", "--k1=-5", "--duration", "0.01", "--out", "x"], "k1 must be > 0"),
-    (["simulate", "--k2", "0", "--duration", "0.01", "--out", "x"], "K2 must be > 0"),
-    (["simulate", "--q0", "0.01,0", "--duration", "0.01", "--out", "x"], "initial error"),
-    (["simulate", "--q0", "0,0,0", "--out", "x"], "q0 has 3 entries but the robot has 2 joints"),
-    (["simulate", "--config", "/nonexistent.toml", "--out", "x"], "config file '/nonexistent.toml' does not exist"),
-    (["simulate"], "simulate needs --out DIR"),
-    (["record", "/nonexistent/result.npz", "--out", "x.html"], "does not exist"),
-    (["info", "solo12"], "has a floating base"),
-])
-def test_bad_input_is_one_line_and_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], msg: str) -> None:
+@pytest.mark.parametrize(
+    ("args", "msg"),
+    [
+        (["simulate", "--robot", "/nonexistent/arm.urdf", "--out", "x"], "does not exist"),
+        (["simulate", "--robot", "robotnik", "--out", "x"], "unknown robot 'robotnik'"),
+        (["simulate", "--dt", "0", "--out", "x"], "dt must be a finite number > 0"),
+        (["simulate", "--dt=-1e-4", "--out", "x"], "dt must be a finite number > 0"),
+        (["simulate", "--dt", "fast", "--out", "x"], "argument --dt: invalid float value: 'fast'"),
+        (["simulate", "--k1", "a,b", "--out", "x"], "expected a number or comma-separated numbers"),
+        (["simulate", "--bound", "0", "--out", "x"], "bound b must be > 0"),
+        (["simulate", "--bound=-0.1", "--out", "x"], "bound b must be > 0"),
+        (["simulate", "--k1=-5", "--duration", "0.01", "--out", "x"], "k1 must be > 0"),
+        (["simulate", "--k2", "0", "--duration", "0.01", "--out", "x"], "K2 must be > 0"),
+        (["simulate", "--q0", "0.01,0", "--duration", "0.01", "--out", "x"], "initial error"),
+        (["simulate", "--q0", "0,0,0", "--out", "x"], "q0 has 3 entries but the robot has 2 joints"),
+        (["simulate", "--config", "/nonexistent.toml", "--out", "x"], "config file '/nonexistent.toml' does not exist"),
+        (["simulate"], "simulate needs --out DIR"),
+        (["record", "/nonexistent/result.npz", "--out", "x.html"], "does not exist"),
+        (["info", "solo12"], "has a floating base"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], msg: str
+) -> None:
     os.chdir(tmp_path)
     code, _, err = run(capsys, *args)
     assert code == 2
@@ -110,21 +154,28 @@ def test_malformed_and_unsupported_urdf(tmp_path: Path, capsys: pytest.CaptureFi
     bad = _write(tmp_path, "bad.urdf", "<robot><link name='a'></robot>")
     code, _, err = run(capsys, "simulate", "--robot", bad, "--out", str(tmp_path / "o"))
     assert code == 2 and "malformed URDF" in err and "bad.urdf" in err
-    planar = _write(tmp_path, "planar.urdf", """<robot name="p"><link name="a"/><link name="b"><inertial><mass value="1"/>
+    planar = _write(
+        tmp_path,
+        "planar.urdf",
+        """<robot name="p"><link name="a"/><link name="b"><inertial><mass value="1"/>
       <inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>
-      <joint name="slider" type="planar"><parent link="a"/><child link="b"/></joint></robot>""")
+      <joint name="slider" type="planar"><parent link="a"/><child link="b"/></joint></robot>""",
+    )
     code, _, err = run(capsys, "info", planar)
     assert code == 2 and "joint 'slider' is planar" in err
 
 
-@pytest.mark.parametrize(("toml", "msg"), [
-    ('robot = "paper-2dof"\ncolour = "red"\n', "unknown key 'colour'"),
-    ('duration = "long"\n', "config.toml.duration: expected a number"),
-    ('[controller]\ntype = "StateFeedback"\nk3 = 1.0\n', "StateFeedback has no setting 'k3'"),
-    ('[controller]\ntype = "Fuzzy"\n', "unknown type 'Fuzzy'"),
-    ('[controller]\ntype = "StateFeedback"\nk1 = [1.0, 2.0, 3.0]\n', "k1 has 3 entries but the robot has 2 joints"),
-    ("duration = [\n", "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    ("toml", "msg"),
+    [
+        ('robot = "paper-2dof"\ncolour = "red"\n', "unknown key 'colour'"),
+        ('duration = "long"\n', "config.toml.duration: expected a number"),
+        ('[controller]\ntype = "StateFeedback"\nk3 = 1.0\n', "StateFeedback has no setting 'k3'"),
+        ('[controller]\ntype = "Fuzzy"\n', "unknown type 'Fuzzy'"),
+        ('[controller]\ntype = "StateFeedback"\nk1 = [1.0, 2.0, 3.0]\n', "k1 has 3 entries but the robot has 2 joints"),
+        ("duration = [\n", "not valid TOML"),
+    ],
+)
 def test_bad_config_names_the_key(tmp_path: Path, capsys: pytest.CaptureFixture[str], toml: str, msg: str) -> None:
     cfg = _write(tmp_path, "config.toml", toml)
     code, _, err = run(capsys, "simulate", "--config", cfg, "--out", str(tmp_path / "o"))
@@ -152,7 +203,9 @@ def test_help_has_examples(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 @pytest.mark.parametrize(("spec", "lock"), [("ur5", []), ("panda", ["panda_finger_joint1", "panda_finger_joint2"])])
-def test_generic_defaults_stay_inside_the_bound(tmp_path: Path, capsys: pytest.CaptureFixture[str], spec: str, lock: list[str]) -> None:
+def test_generic_defaults_stay_inside_the_bound(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], spec: str, lock: list[str]
+) -> None:
     args = ["simulate", "--robot", spec, "--duration", "1.0", "--out", str(tmp_path), "--no-plots"]
     for j in lock:
         args += ["--lock", j]
@@ -167,8 +220,20 @@ def test_generic_defaults_stay_inside_the_bound(tmp_path: Path, capsys: pytest.C
 def test_prismatic_urdf_defaults(tmp_path: Path, capsys: pytest.CaptureFixture[str], prismatic_urdf: Path) -> None:
     for kind in ("model-based", "state-feedback", "output-feedback"):
         out = tmp_path / kind
-        code, _, err = run(capsys, "simulate", "--robot", str(prismatic_urdf), "--controller", kind, "--duration", "1.0",
-                           "--out", str(out), "--no-plots", "--quiet")
+        code, _, err = run(
+            capsys,
+            "simulate",
+            "--robot",
+            str(prismatic_urdf),
+            "--controller",
+            kind,
+            "--duration",
+            "1.0",
+            "--out",
+            str(out),
+            "--no-plots",
+            "--quiet",
+        )
         assert code == 0, err
         r = nb.SimulationResult.load(out / "result.npz")
         assert r.status == "completed" and not r.violated(), kind
@@ -177,8 +242,12 @@ def test_prismatic_urdf_defaults(tmp_path: Path, capsys: pytest.CaptureFixture[s
 def test_sigint_leaves_a_loadable_result(tmp_path: Path) -> None:
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "nlinkbln.cli", "simulate", "--duration", "200", "--out", str(out)],
-                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nlinkbln.cli", "simulate", "--duration", "200", "--out", str(out)],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        env=env,
+    )
     assert proc.stderr is not None
     line = proc.stderr.readline().decode()  # printed just before the run starts
     assert "state-feedback on paper-2dof" in line

@@ -21,7 +21,9 @@ def plant(paper_robot: nb.RobotModel) -> nb.Plant:
 
 @pytest.fixture(scope="module")
 def short_runs(plant: nb.Plant) -> dict[str, nb.SimulationResult]:
-    return {c.label: nb.simulate(plant, c, duration=2.0) for c in (nb.ModelBased(), nb.StateFeedback(), nb.OutputFeedback())}
+    return {
+        c.label: nb.simulate(plant, c, duration=2.0) for c in (nb.ModelBased(), nb.StateFeedback(), nb.OutputFeedback())
+    }
 
 
 def test_constrained_controllers_keep_the_bound(short_runs: dict[str, nb.SimulationResult]) -> None:
@@ -81,7 +83,7 @@ def test_state_feedback_is_eq28_to_30(plant: nb.Plant) -> None:
     dalpha = -3.0 * (dq - dqd) + ddqd
     e2 = dq - alpha
     K2 = np.array([[4.0, 0.5], [0.5, 6.0]])
-    W, Wt = z[:N * n].reshape(N, n), z[N * n:2 * N * n].reshape(N, n)
+    W, Wt = z[: N * n].reshape(N, n), z[N * n : 2 * N * n].reshape(N, n)
     net = nb.RBFNetwork.paper()
     S = np.array([net.basis([q[i], dq[i], alpha[i], dalpha[i]]) for i in range(n)])
     St = np.array([net.basis([tau_prev[i], q[i], dq[i], alpha[i]]) for i in range(n)])
@@ -152,9 +154,11 @@ def test_same_code_for_any_n(robots: dict[str, nb.RobotModel], name: str) -> Non
     hi = np.where(np.isfinite(robot.upper_limits), robot.upper_limits, np.pi)
     ref = nb.Sinusoid(amplitude=0.02, frequency=1.0, offset=0.5 * (lo + hi) * 0.3)
     plant = nb.Plant(robot, deadzone=nb.NoDeadzone(), disturbance=nb.Disturbance.none())
-    for ctrl in (nb.ModelBased(k1=10, K2=20, barrier=nb.LogBarrier(0.05)),
-                 nb.StateFeedback(k1=10, K2=20, barrier=nb.LogBarrier(0.05)),
-                 nb.OutputFeedback(k1=10, K2=20, barrier=nb.LogBarrier(0.05))):
+    for ctrl in (
+        nb.ModelBased(k1=10, K2=20, barrier=nb.LogBarrier(0.05)),
+        nb.StateFeedback(k1=10, K2=20, barrier=nb.LogBarrier(0.05)),
+        nb.OutputFeedback(k1=10, K2=20, barrier=nb.LogBarrier(0.05)),
+    ):
         r = nb.simulate(plant, ctrl, ref, duration=0.3)
         assert r.status == "completed", (name, ctrl.name, r.message)
         assert r.q.shape == (r.t.size, n) and np.all(np.isfinite(r.q))
@@ -171,14 +175,17 @@ def test_gain_warning_for_condition_40(plant: nb.Plant) -> None:
         nb.simulate(plant, nb.OutputFeedback(), duration=0.01)
 
 
-@pytest.mark.parametrize(("make", "msg"), [
-    (lambda: nb.StateFeedback(k1=0.0), "k1 must be > 0"),
-    (lambda: nb.StateFeedback(k1=-5.0), "k1 must be > 0"),
-    (lambda: nb.ModelBased(K2=[5.0, -1.0]), "K2 must be > 0"),
-    (lambda: nb.StateFeedback(K2=[[1.0, 2.0], [0.0, 1.0]]), "K2 must be symmetric positive definite"),
-    (lambda: nb.StateFeedback(k1=[1.0, 2.0, 3.0]), "k1 has 3 entries but the robot has 2 joints"),
-    (lambda: nb.StateFeedback(gamma=-1.0), "gamma must be > 0"),
-])
+@pytest.mark.parametrize(
+    ("make", "msg"),
+    [
+        (lambda: nb.StateFeedback(k1=0.0), "k1 must be > 0"),
+        (lambda: nb.StateFeedback(k1=-5.0), "k1 must be > 0"),
+        (lambda: nb.ModelBased(K2=[5.0, -1.0]), "K2 must be > 0"),
+        (lambda: nb.StateFeedback(K2=[[1.0, 2.0], [0.0, 1.0]]), "K2 must be symmetric positive definite"),
+        (lambda: nb.StateFeedback(k1=[1.0, 2.0, 3.0]), "k1 has 3 entries but the robot has 2 joints"),
+        (lambda: nb.StateFeedback(gamma=-1.0), "gamma must be > 0"),
+    ],
+)
 def test_bad_controller_parameters(plant: nb.Plant, make, msg: str) -> None:  # noqa: ANN001
     with pytest.raises(nb.NlinkblnError, match=msg):
         nb.simulate(plant, make(), duration=0.01)

@@ -74,9 +74,14 @@ def test_no_deadzone_is_identity() -> None:
     np.testing.assert_array_equal(d.inverse(x), x)
 
 
-@pytest.mark.parametrize(("kw", "msg"), [
-    ({"b_r": -1.0}, "b_r must be > 0"), ({"b_l": 0.5}, "b_l must be < 0"), ({"b_r": float("nan")}, "b_r must be > 0"),
-])
+@pytest.mark.parametrize(
+    ("kw", "msg"),
+    [
+        ({"b_r": -1.0}, "b_r must be > 0"),
+        ({"b_l": 0.5}, "b_l must be < 0"),
+        ({"b_r": float("nan")}, "b_r must be > 0"),
+    ],
+)
 def test_bad_breakpoints(kw: dict, msg: str) -> None:
     with pytest.raises(nb.ConfigurationError, match=msg):
         nb.NonlinearDeadzone(**kw)

@@ -39,8 +39,15 @@ def test_pipeline_short(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert before == after and (tmp_path / "fig05.svg").is_file()
 
 
-def _result(e1_peak: float, *, t_end: float = 20.0, ripple: float = 0.0, status: str = "completed",
-            violated_at: float | None = None, b: float = 0.005) -> nb.SimulationResult:
+def _result(
+    e1_peak: float,
+    *,
+    t_end: float = 20.0,
+    ripple: float = 0.0,
+    status: str = "completed",
+    violated_at: float | None = None,
+    b: float = 0.005,
+) -> nb.SimulationResult:
     """A constructed result whose error peaks at e1_peak, with a 20 Hz ripple of given amplitude."""
     t = np.linspace(0, t_end, int(round(t_end * 1000)) + 1)
     e = e1_peak * np.exp(-t) + ripple * np.sin(2 * np.pi * 20 * t)
@@ -48,8 +55,23 @@ def _result(e1_peak: float, *, t_end: float = 20.0, ripple: float = 0.0, status:
         e = np.where(t >= violated_at, 1.5 * b, e)
     e1 = np.column_stack([e, 0.5 * e])
     z = np.zeros_like(e1)
-    return nb.SimulationResult(t=t, q=e1, dq=z, qd=z, dqd=z, e1=e1, e2=z, tau=z, dtau=z, fdis=z, dq_hat=z,
-                               weight_norms=np.zeros((t.size, 0)), bound=np.full(2, b), status=status, t_end=t_end)
+    return nb.SimulationResult(
+        t=t,
+        q=e1,
+        dq=z,
+        qd=z,
+        dqd=z,
+        e1=e1,
+        e2=z,
+        tau=z,
+        dtau=z,
+        fdis=z,
+        dq_hat=z,
+        weight_norms=np.zeros((t.size, 0)),
+        bound=np.full(2, b),
+        status=status,
+        t_end=t_end,
+    )
 
 
 def _all_holding() -> dict[str, nb.SimulationResult]:
@@ -71,15 +93,18 @@ def test_claims_hold_on_constructed_results() -> None:
     assert [c.holds for c in claims] == [True] * 5
 
 
-@pytest.mark.parametrize(("change", "broken"), [
-    (lambda r: r.update({"sf-c-g5": _result(0.006)}), 0),  # a constrained run leaves the bound
-    (lambda r: r.update({"of-c-g50": _result(0.001, status="diverged", t_end=3.0)}), 0),
-    (lambda r: r.update({"mb-c-g5": _result(0.0025)}), 1),  # model-based no longer the best
-    (lambda r: r.update({"sf-c-g50": _result(0.001, ripple=2e-4)}), 2),  # gain 50 more oscillatory
-    (lambda r: r.update({"of-u-g5": _result(0.004)}), 3),  # unconstrained gain 5 stays inside
-    (lambda r: r.update({"sf-u-g50": _result(0.0001)}), 3),  # unconstrained beats constrained
-    (lambda r: r.update({"sf-c-g5-nodis": _result(0.0045)}), 4),  # the disturbance matters
-])
+@pytest.mark.parametrize(
+    ("change", "broken"),
+    [
+        (lambda r: r.update({"sf-c-g5": _result(0.006)}), 0),  # a constrained run leaves the bound
+        (lambda r: r.update({"of-c-g50": _result(0.001, status="diverged", t_end=3.0)}), 0),
+        (lambda r: r.update({"mb-c-g5": _result(0.0025)}), 1),  # model-based no longer the best
+        (lambda r: r.update({"sf-c-g50": _result(0.001, ripple=2e-4)}), 2),  # gain 50 more oscillatory
+        (lambda r: r.update({"of-u-g5": _result(0.004)}), 3),  # unconstrained gain 5 stays inside
+        (lambda r: r.update({"sf-u-g50": _result(0.0001)}), 3),  # unconstrained beats constrained
+        (lambda r: r.update({"sf-c-g5-nodis": _result(0.0045)}), 4),  # the disturbance matters
+    ],
+)
 def test_each_claim_can_fail(change, broken: int) -> None:  # noqa: ANN001
     res = _all_holding()
     change(res)

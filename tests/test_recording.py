@@ -26,7 +26,10 @@ def _commands(html: str) -> list[dict]:
 
     import umsgpack
 
-    return [umsgpack.unpackb(base64.b64decode(m)) for m in re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)]
+    return [
+        umsgpack.unpackb(base64.b64decode(m))
+        for m in re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)
+    ]
 
 
 def _meshcat_processes() -> list[str]:
@@ -125,10 +128,25 @@ def _screenshot(html: Path, png: Path) -> np.ndarray:
     from PIL import Image
 
     profile = tempfile.mkdtemp()
-    cmd = [CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
-           "--use-angle=swiftshader", "--disable-quic", "--no-first-run", "--disable-background-networking",
-           "--disable-component-update", "--disable-sync", f"--user-data-dir={profile}", "--window-size=640,480",
-           "--hide-scrollbars", "--virtual-time-budget=3000", f"--screenshot={png}", html.resolve().as_uri()]
+    cmd = [
+        CHROMIUM,
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--enable-unsafe-swiftshader",
+        "--use-angle=swiftshader",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={profile}",
+        "--window-size=640,480",
+        "--hide-scrollbars",
+        "--virtual-time-budget=3000",
+        f"--screenshot={png}",
+        html.resolve().as_uri(),
+    ]
     try:
         subprocess.run(cmd, check=True, capture_output=True, timeout=120)
     finally:

@@ -17,16 +17,20 @@ L1, L2, GRAV = 0.8, 0.7, 9.81
 def closed_form(q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Section IV of the paper with the READING.md corrections (C21 sign, G11)."""
     c2, s2 = np.cos(q[1]), np.sin(q[1])
-    M = np.array([
-        [M1 * L1**2 + M2 * (L1**2 + L2**2 + 2 * L1 * L2 * c2), M2 * (L2**2 + L1 * L2 * c2)],
-        [M2 * (L2**2 + L1 * L2 * c2), M2 * L2**2],
-    ])
+    M = np.array(
+        [
+            [M1 * L1**2 + M2 * (L1**2 + L2**2 + 2 * L1 * L2 * c2), M2 * (L2**2 + L1 * L2 * c2)],
+            [M2 * (L2**2 + L1 * L2 * c2), M2 * L2**2],
+        ]
+    )
     h = M2 * L1 * L2 * s2
     C = np.array([[-h * dq[1], -h * (dq[0] + dq[1])], [h * dq[0], 0.0]])
-    G = np.array([
-        (M1 + M2) * L1 * GRAV * np.cos(q[0]) + M2 * L2 * GRAV * np.cos(q[0] + q[1]),
-        M2 * L2 * GRAV * np.cos(q[0] + q[1]),
-    ])
+    G = np.array(
+        [
+            (M1 + M2) * L1 * GRAV * np.cos(q[0]) + M2 * L2 * GRAV * np.cos(q[0] + q[1]),
+            M2 * L2 * GRAV * np.cos(q[0] + q[1]),
+        ]
+    )
     return M, C, G
 
 
@@ -156,17 +160,25 @@ def test_unknown_name_lists_known_ones() -> None:
 
 @pytest.mark.parametrize("jtype", ["floating", "planar"])
 def test_multi_dof_joint_is_named(tmp_path: Path, jtype: str) -> None:
-    p = _write(tmp_path, f"{jtype}.urdf", f"""<robot name="x"><link name="a"/><link name="b">
+    p = _write(
+        tmp_path,
+        f"{jtype}.urdf",
+        f"""<robot name="x"><link name="a"/><link name="b">
       <inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>
-      <joint name="j_{jtype}" type="{jtype}"><parent link="a"/><child link="b"/></joint></robot>""")
+      <joint name="j_{jtype}" type="{jtype}"><parent link="a"/><child link="b"/></joint></robot>""",
+    )
     with pytest.raises(nb.RobotModelError, match=f"joint 'j_{jtype}' is {jtype}"):
         nb.load_robot(p)
 
 
 def test_no_actuated_joint(tmp_path: Path) -> None:
-    p = _write(tmp_path, "fixed.urdf", """<robot name="x"><link name="a"/><link name="b">
+    p = _write(
+        tmp_path,
+        "fixed.urdf",
+        """<robot name="x"><link name="a"/><link name="b">
       <inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>
-      <joint name="weld" type="fixed"><parent link="a"/><child link="b"/></joint></robot>""")
+      <joint name="weld" type="fixed"><parent link="a"/><child link="b"/></joint></robot>""",
+    )
     with pytest.raises(nb.RobotModelError, match="fixed.urdf: no actuated joint"):
         nb.load_robot(p)
 

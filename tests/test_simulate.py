@@ -53,7 +53,22 @@ def test_save_load_round_trip(plant: nb.Plant, tmp_path: Path) -> None:
     path = r.save(tmp_path / "run" / "result.npz")
     assert path.is_file() and not list(path.parent.glob("*.tmp"))
     s = nb.SimulationResult.load(path)
-    for name in ("t", "q", "dq", "qd", "dqd", "e1", "e2", "tau", "dtau", "fdis", "dq_hat", "weight_norms", "bound", "z_final"):
+    for name in (
+        "t",
+        "q",
+        "dq",
+        "qd",
+        "dqd",
+        "e1",
+        "e2",
+        "tau",
+        "dtau",
+        "fdis",
+        "dq_hat",
+        "weight_norms",
+        "bound",
+        "z_final",
+    ):
         np.testing.assert_array_equal(getattr(s, name), getattr(r, name), err_msg=name)
     assert s.config == r.config and s.status == r.status and s.weight_names == r.weight_names == ["W", "W_tau"]
     assert s.joint_names == ["joint1", "joint2"] and s.versions == r.versions
@@ -75,8 +90,7 @@ def test_violation_is_reported_and_data_kept(plant: nb.Plant) -> None:
 
 def test_divergence_is_reported(plant: nb.Plant) -> None:
     ctrl = nb.PDGravity(kp=1e7, kd=1e4)
-    r = nb.simulate(plant, ctrl, nb.Sinusoid(amplitude=0.3, frequency=5.0), duration=0.5, dt=1e-3,
-                    dq0=[1.0, 1.0])
+    r = nb.simulate(plant, ctrl, nb.Sinusoid(amplitude=0.3, frequency=5.0), duration=0.5, dt=1e-3, dq0=[1.0, 1.0])
     assert r.status == "diverged" and r.t_end < 0.5
     assert "diverged" in r.message
 
@@ -101,23 +115,31 @@ def test_progress_is_called(plant: nb.Plant) -> None:
 
 
 def test_function_reference(plant: nb.Plant) -> None:
-    ref = nb.FunctionReference(lambda t: (0.1 * np.sin(0.5 * t) * np.ones(2), 0.05 * np.cos(0.5 * t) * np.ones(2),
-                                          -0.025 * np.sin(0.5 * t) * np.ones(2)))
+    ref = nb.FunctionReference(
+        lambda t: (
+            0.1 * np.sin(0.5 * t) * np.ones(2),
+            0.05 * np.cos(0.5 * t) * np.ones(2),
+            -0.025 * np.sin(0.5 * t) * np.ones(2),
+        )
+    )
     a = nb.simulate(plant, nb.StateFeedback(), ref, duration=0.1)
     b = nb.simulate(plant, nb.StateFeedback(), nb.Sinusoid.paper(), duration=0.1)
     np.testing.assert_allclose(a.q, b.q, atol=1e-12)
 
 
-@pytest.mark.parametrize(("kw", "msg"), [
-    ({"dt": 0.0}, "dt must be a finite number > 0"),
-    ({"dt": -1e-4}, "dt must be a finite number > 0"),
-    ({"duration": 0.0}, "duration must be a finite number > 0"),
-    ({"duration": float("nan")}, "duration must be a finite number > 0"),
-    ({"dt": 1.0, "duration": 0.5}, "longer than duration"),
-    ({"q0": [0.006, 0.0]}, "initial error .* joint 'joint1' is not below the bound"),
-    ({"q0": [0.0, 0.0, 0.0]}, "q0 has 3 entries but the robot has 2 joints"),
-    ({"record_every": 0}, "record_every must be >= 1"),
-])
+@pytest.mark.parametrize(
+    ("kw", "msg"),
+    [
+        ({"dt": 0.0}, "dt must be a finite number > 0"),
+        ({"dt": -1e-4}, "dt must be a finite number > 0"),
+        ({"duration": 0.0}, "duration must be a finite number > 0"),
+        ({"duration": float("nan")}, "duration must be a finite number > 0"),
+        ({"dt": 1.0, "duration": 0.5}, "longer than duration"),
+        ({"q0": [0.006, 0.0]}, "initial error .* joint 'joint1' is not below the bound"),
+        ({"q0": [0.0, 0.0, 0.0]}, "q0 has 3 entries but the robot has 2 joints"),
+        ({"record_every": 0}, "record_every must be >= 1"),
+    ],
+)
 def test_bad_simulation_settings(plant: nb.Plant, kw: dict, msg: str) -> None:
     kw = {"duration": 0.1, **kw}
     with pytest.raises(nb.ConfigurationError, match=msg):

@@ -125,10 +125,38 @@ class StateFeedback(Controller):
             prog.put(K.F_TAUF, [self.tau_filter_time])
         d = 4 if self.inputs == "per-joint" else 4 * n
         prog.ix[K.I_PERJOINT] = 1 if self.inputs == "per-joint" else 0
-        nets = [(self.network, "network", K.I_N1, K.I_D1, K.I_U1, K.F_C1, K.F_ETA1, K.F_SC1, K.F_G1, K.F_SIG1,
-                 (K.F_FV1, K.F_FD1, K.F_FI1), self.gamma, self.sigma),
-                (self.deadzone_network, "deadzone_network", K.I_N2, K.I_D2, K.I_U2, K.F_C2, K.F_ETA2, K.F_SC2, K.F_G2,
-                 K.F_SIG2, (K.F_FV2, K.F_FD2, K.F_FI2), self.gamma_tau, self.sigma_tau)]
+        nets = [
+            (
+                self.network,
+                "network",
+                K.I_N1,
+                K.I_D1,
+                K.I_U1,
+                K.F_C1,
+                K.F_ETA1,
+                K.F_SC1,
+                K.F_G1,
+                K.F_SIG1,
+                (K.F_FV1, K.F_FD1, K.F_FI1),
+                self.gamma,
+                self.sigma,
+            ),
+            (
+                self.deadzone_network,
+                "deadzone_network",
+                K.I_N2,
+                K.I_D2,
+                K.I_U2,
+                K.F_C2,
+                K.F_ETA2,
+                K.F_SC2,
+                K.F_G2,
+                K.F_SIG2,
+                (K.F_FV2, K.F_FD2, K.F_FI2),
+                self.gamma_tau,
+                self.sigma_tau,
+            ),
+        ]
         for net, name, i_n, i_d, i_u, f_c, f_eta, f_sc, f_g, f_sig, f_fac, gamma, sigma in nets:
             if net is None:
                 prog.ix[i_n] = 0

@@ -1,0 +1,33 @@
+"""Every example runs with small arguments."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def _load(name: str):  # noqa: ANN202
+    spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_reproduce_paper(tmp_path: Path) -> None:
+    rep = _load("reproduce_paper").main(duration=0.2, out=str(tmp_path), jobs=2)
+    assert len(rep.results) == 15 and (tmp_path / "REPORT.md").is_file()
+
+
+@pytest.mark.parametrize("controller", ["state-feedback", "model-based"])
+def test_any_urdf(tmp_path: Path, prismatic_urdf: Path, controller: str) -> None:
+    r = _load("any_urdf").main(str(prismatic_urdf), controller, 0.3, str(tmp_path))
+    assert r.status == "completed" and (tmp_path / "error.png").is_file()
+
+
+def test_record_motion(tmp_path: Path) -> None:
+    info = _load("record_motion").main(duration=0.3, out=str(tmp_path / "m.html"))
+    assert info["frames"] == 10 and (tmp_path / "m.html").stat().st_size == info["bytes"]
