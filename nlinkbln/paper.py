@@ -496,28 +496,54 @@ FIGURES: dict[int, tuple[str, str, tuple[PaperCase, ...]]] = {
 }
 
 
-def make_figures(results: Mapping[str, SimulationResult], out: Path, *, fmt: str = "png", dpi: int = 200) -> list[Path]:
-    """Write ``fig05.<fmt>`` ... ``fig14.<fmt>`` into ``out``."""
+def _draw_figure(results: Mapping[str, SimulationResult], num: int, out: Path, fmt: str, dpi: int) -> Path | None:
     from . import plots
 
-    if fmt not in ("png", "pdf", "svg"):
-        raise ConfigurationError(f"figure format must be png, pdf or svg, got {fmt!r}")
+    kind, title, cases = FIGURES[num]
     draw = {
         "tracking": plots.plot_tracking,
         "error": plots.plot_error,
         "torque": plots.plot_torque,
         "weights": plots.plot_weight_norms,
-    }
-    paths = []
-    for num, (kind, title, cases) in FIGURES.items():
-        rs = [results[c.id] for c in cases if c.id in results]
-        if not rs:
-            continue
-        fig = draw[kind](rs, [c.label for c in cases if c.id in results], title=title)
-        path = out / f"fig{num:02d}.{fmt}"
-        fig.savefig(path, dpi=dpi)
-        paths.append(path)
-    return paths
+    }[kind]
+    present = [c for c in cases if c.id in results]
+    if not present:
+        return None
+    fig = draw([results[c.id] for c in present], [c.label for c in present], title=title)
+    path = out / f"fig{num:02d}.{fmt}"
+    fig.savefig(path, dpi=dpi)
+    return path
+
+
+_FIG_RESULTS: Mapping[str, SimulationResult] = {}
+
+
+def _figure_worker(args: tuple[int, str, str, int]) -> str | None:
+    num, out, fmt, dpi = args
+    path = _draw_figure(_FIG_RESULTS, num, Path(out), fmt, dpi)
+    return None if path is None else str(path)
+
+
+def make_figures(
+    results: Mapping[str, SimulationResult], out: Path, *, fmt: str = "png", dpi: int = 200, jobs: int = 1
+) -> list[Path]:
+    """Write ``fig05.<fmt>`` ... ``fig14.<fmt>`` into ``out`` (in ``jobs`` forked processes)."""
+    global _FIG_RESULTS
+
+    if fmt not in ("png", "pdf", "svg"):
+        raise ConfigurationError(f"figure format must be png, pdf or svg, got {fmt!r}")
+    out.mkdir(parents=True, exist_ok=True)
+    nums = list(FIGURES)
+    if jobs > 1 and "fork" in mp.get_all_start_methods():
+        _FIG_RESULTS = results  # the forked workers inherit it: nothing is pickled
+        try:
+            with mp.get_context("fork").Pool(min(jobs, len(nums))) as pool:
+                done = pool.map(_figure_worker, [(n, str(out), fmt, dpi) for n in nums])
+        finally:
+            _FIG_RESULTS = {}
+        return [Path(p) for p in done if p is not None]
+    paths = [_draw_figure(results, n, out, fmt, dpi) for n in nums]
+    return [p for p in paths if p is not None]
 
 
 # ----------------------------------------------------------------- tables, report
@@ -721,7 +747,7 @@ def reproduce(
     t0 = time.perf_counter()
     results = run_cases(CASES, out, jobs=jobs, duration=float(duration), dt=dt, show_progress=show_progress)
     claims = check_claims(results)
-    figures = make_figures(results, out, fmt=fmt)
+    figures = make_figures(results, out, fmt=fmt, jobs=jobs or os.cpu_count() or 1)
     write_summary_csv(results, out / "summary.csv")
     (out / "claims.json").write_text(json.dumps([c.as_dict() for c in claims], indent=2) + "\n")
     wall = time.perf_counter() - t0
