@@ -19,19 +19,66 @@ import math
 import numpy as np
 from numba import njit
 
-# ---- integer slots of ix --------------------------------------------------------------
-I_N, I_NQ, I_NZ, I_N1, I_N2, I_D1, I_D2 = 0, 1, 2, 3, 4, 5, 6
-I_PERJOINT, I_OUTFB, I_CONSTR, I_DZKIND, I_REFKIND, I_OBSR = 7, 8, 9, 10, 11, 12
-I_NREF, I_NNOISE, I_NHUMP, I_MODE, I_FFDIS, I_TAUF, I_U1, I_U2 = 13, 14, 15, 16, 17, 18, 19, 48
+# ---- integer slots of ix (numbered in order; each name is used, never its number) ---------
+(
+    I_N,
+    I_NQ,
+    I_NZ,
+    I_N1,
+    I_N2,
+    I_D1,
+    I_D2,
+    I_U1,
+    I_U2,
+    I_PERJOINT,
+    I_OUTFB,
+    I_CONSTR,
+    I_DZKIND,
+    I_REFKIND,
+    I_OBSR,
+    I_NREF,
+    I_NNOISE,
+    I_NHUMP,
+    I_MODE,
+    I_FFDIS,
+    I_TAUF,
+) = range(21)
 # offsets into fp
-F_K1, F_K2, F_B, F_C1, F_ETA1, F_SC1, F_G1, F_SIG1 = 20, 21, 22, 23, 24, 25, 26, 27
-F_C2, F_ETA2, F_SC2, F_G2, F_SIG2, F_EPS, F_LAM = 28, 29, 30, 31, 32, 33, 34
-F_DZ, F_DIS, F_NOISEDT, F_NOISE, F_REF, F_DAMP, F_HUMP, F_TAUF = 35, 36, 37, 38, 39, 40, 41, 42
-F_FV1, F_FD1, F_FI1, F_FV2, F_FD2, F_FI2 = 43, 44, 45, 46, 47, 61
+(
+    F_K1,
+    F_K2,
+    F_B,
+    F_C1,
+    F_ETA1,
+    F_SC1,
+    F_G1,
+    F_SIG1,
+    F_FV1,
+    F_FD1,
+    F_FI1,
+    F_C2,
+    F_ETA2,
+    F_SC2,
+    F_G2,
+    F_SIG2,
+    F_FV2,
+    F_FD2,
+    F_FI2,
+    F_EPS,
+    F_LAM,
+    F_DZ,
+    F_DIS,
+    F_NOISEDT,
+    F_NOISE,
+    F_REF,
+    F_DAMP,
+    F_HUMP,
+    F_TAUF,
+) = range(21, 50)
 # offsets into w
-W_Y0, W_YS, W_K, W_QP, W_U, W_TAUH, W_AUX, W_REF, W_S, W_X, W_T = 50, 51, 52, 53, 54, 55, 56, 57, 58, 59, 49
-I_QMAP = 62  # 2n ints from here: idx_q of each joint, then 1 if continuous
-IX_SIZE = 62
+W_Y0, W_YS, W_K, W_QP, W_U, W_TAUH, W_AUX, W_REF, W_S, W_X, W_T = range(50, 61)
+I_QMAP = 61  # 2n ints from here: idx_q of each joint, then 1 if continuous
+IX_SIZE = 61
 
 # AUX rows (each n long): what a record holds besides the state
 A_TAU, A_DTAU, A_E1, A_E2, A_QD, A_DQD, A_X2, A_FDIS, A_BAR = range(9)

@@ -175,3 +175,11 @@ def test_chromium_draws_the_robot(paper_html: tuple[Path, dict], tmp_path: Path)
     ys, xs = np.nonzero(changed)
     assert xs.max() - xs.min() > 0.25 * 640  # the arm spans a good part of the width
     assert _meshcat_processes() == []
+
+
+def test_simulate_record_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["simulate", "--duration", "0.2", "--out", str(tmp_path), "--record", "--no-plots", "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    cmds = _commands((tmp_path / "motion.html").read_text())
+    assert sum(c["type"] == "set_animation" for c in cmds) == 1
+    assert _meshcat_processes() == []
