@@ -435,11 +435,26 @@ def _network(fp, ix, w, which, ow, odw, perjoint):
                     j = int(fp[ofd + a])
                     diff = (w[xo + j] - fp[ofv + a]) * fp[osc + j]
                     w[oF + a] = math.exp(-diff * diff * ie)
-                for k in range(N):
-                    p = 1.0
+                if fp[ofi] < 0.0:
+                    # a full grid in lexicographic order: S is the outer product of the
+                    # per-input factors, built in place (2 + 4 + 8 + 16 products for 2^4)
+                    w[oS] = 1.0
+                    size = 1
+                    base = 0
                     for j in range(d):
-                        p *= w[oF + int(fp[ofi + k * d + j])]
-                    w[oS + k] = p
+                        m = int(fp[ofi + 1 + j])
+                        for a in range(size - 1, -1, -1):
+                            sa = w[oS + a]
+                            for c in range(m - 1, -1, -1):
+                                w[oS + a * m + c] = sa * w[oF + base + c]
+                        size *= m
+                        base += m
+                else:
+                    for k in range(N):
+                        p = 1.0
+                        for j in range(d):
+                            p *= w[oF + int(fp[ofi + k * d + j])]
+                        w[oS + k] = p
             else:
                 for k in range(N):  # eq. (7)
                     acc = 0.0

@@ -24,15 +24,43 @@ def test_paper_network() -> None:
 def test_factorised_basis_equals_direct() -> None:
     net = nb.RBFNetwork.grid(4, 3, -1.0, 2.0, eta=1.3, scale=[1.0, 2.0, 0.5, 1.0])
     c, eta2, sc = net.arrays()
-    values, dims, idx = _factorisation(c, eta2)
-    assert values.size == 12 < net.nodes == 81
     x = np.array([0.3, -0.7, 1.1, 0.2])
-    factors = np.exp(-(((x[dims.astype(int)] - values) / sc[dims.astype(int)]) ** 2) / eta2[0])
-    S = np.prod(factors[idx.astype(int)], axis=1)
+    # a full grid in product order: the outer product of the per-input factors
+    values, dims, marker = _factorisation(c, eta2)
+    assert values.size == 12 < net.nodes == 81 and marker.tolist() == [-1, 3, 3, 3, 3]
+    d = dims.astype(int)
+    factors = np.exp(-(((x[d] - values) / sc[d]) ** 2) / eta2[0])
+    S = factors[0:3]
+    for j in range(1, 4):
+        S = np.multiply.outer(S, factors[3 * j : 3 * j + 3]).ravel()
     np.testing.assert_allclose(S, net.basis(x), rtol=1e-13)
+    # the same centres shuffled: an index table instead
+    perm = np.random.default_rng(0).permutation(81)
+    values, dims, idx = _factorisation(c[perm], eta2)
+    S = np.prod(factors[idx.astype(int)], axis=1)
+    np.testing.assert_allclose(S, net.basis(x)[perm], rtol=1e-13)
     # random centres: no saving, no factorisation
     r = nb.RBFNetwork.random(4, 16, -1, 1, seed=0)
     assert _factorisation(*r.arrays()[:2]) is None
+
+
+def test_kernel_basis_paths_agree(paper_robot: nb.RobotModel) -> None:
+    # grid (outer products), shuffled grid (index table) and per-node widths (direct) give one law
+    plant = nb.Plant(paper_robot)
+    grid = nb.RBFNetwork.grid(4, 2, -0.5, 0.5, eta=2.0)
+    perm = np.random.default_rng(1).permutation(16)
+    c = np.asarray(grid.centres)
+    shuffled = nb.RBFNetwork(centres=c[perm], eta=2.0)
+    direct = nb.RBFNetwork(centres=c, eta=np.full(16, 2.0) * (1 + 1e-15 * np.arange(16)))
+    rng = np.random.default_rng(2)
+    W = rng.normal(size=(16, 2))
+    q, dq = np.array([0.001, -0.002]), np.array([0.3, -0.1])
+    outs = []
+    for net, Wn in ((grid, W), (shuffled, W[perm]), (direct, W)):
+        ctrl = nb.StateFeedback(network=net, deadzone_network=None)
+        outs.append(nb.evaluate(plant, ctrl, t=0.0, q=q, dq=dq, z=Wn.ravel())["tau"])
+    np.testing.assert_allclose(outs[1], outs[0], rtol=1e-12)
+    np.testing.assert_allclose(outs[2], outs[0], rtol=1e-12)
 
 
 def test_random_and_latin_centres_are_seeded() -> None:

@@ -3,6 +3,7 @@ feedback with the high-gain observer (45)-(56)."""
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -232,6 +233,7 @@ def _factorisation(c: np.ndarray, eta2: np.ndarray) -> tuple[np.ndarray, np.ndar
 
     Returns (values, input index of each value, node x input index into the values), or None
     when the widths differ or the distinct centre coordinates are not fewer than the nodes.
+    For a full grid in product order the last item is ``[-1, count per input]`` instead.
     """
     if not np.all(eta2 == eta2[0]):
         return None
@@ -243,4 +245,9 @@ def _factorisation(c: np.ndarray, eta2: np.ndarray) -> tuple[np.ndarray, np.ndar
         dims.extend([j] * len(uniq))
     if len(values) >= c.shape[0]:
         return None
+    counts = [int(np.sum(np.asarray(dims) == j)) for j in range(c.shape[1])]
+    axes = [np.unique(c[:, j]) for j in range(c.shape[1])]
+    if np.array_equal(c, np.array(list(itertools.product(*axes)))):
+        # a full grid in product order: the kernel builds S by outer products ([-1, counts])
+        return np.array(values), np.array(dims, dtype=float), np.array([-1.0, *counts])
     return np.array(values), np.array(dims, dtype=float), idx
