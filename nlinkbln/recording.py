@@ -282,7 +282,7 @@ def _frame_camera(vis: Any, centre: np.ndarray, radius: float, tf: Any) -> None:
     for root in ("robot", "desired", "paths"):
         vis[root].set_transform(tf.translation_matrix(-centre))
     # the camera node is in meshcat's Y-up frame: world (x, y, z) -> (x, z, -y)
-    d = 1.9 * radius
+    d = 1.5 * radius
     direction = np.array([0.35, -1.0, 0.45])
     direction = direction / np.linalg.norm(direction) * d
     vis["/Cameras/default/rotated/<object>"].set_property(

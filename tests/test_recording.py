@@ -161,6 +161,8 @@ def test_chromium_draws_the_robot(paper_html: tuple[Path, dict], tmp_path: Path)
 
     with meshcat_server() as url:
         vis = meshcat.Visualizer(zmq_url=url)
+        for node in ("/Grid", "/Axes"):  # as the recording sets them: only the robot differs
+            vis[node].set_property("visible", False)
         empty_html = vis.static_html()
         vis.window.zmq_socket.close(linger=0)
     empty = tmp_path / "empty.html"
@@ -173,7 +175,7 @@ def test_chromium_draws_the_robot(paper_html: tuple[Path, dict], tmp_path: Path)
     # the arm (links, masses, base) covers a visible part of the frame, not a few stray pixels
     assert frac > 0.005, frac
     ys, xs = np.nonzero(changed)
-    assert xs.max() - xs.min() > 0.25 * 640  # the arm spans a good part of the width
+    assert xs.max() - xs.min() > 0.35 * 640  # the arm spans a good part of the width (54 % measured)
     assert _meshcat_processes() == []
 
 
