@@ -302,9 +302,13 @@ class _Recorder:
         self.blocks = controller.weight_blocks(n)
         self.wn = np.zeros((m, len(self.blocks)))
 
-    def add(self, t: float, w: np.ndarray, ix: np.ndarray) -> None:
+    def add(self, t: float, w: np.ndarray, ix: np.ndarray, *, finite_only: bool = False) -> None:
         k, n = self.k, self.n
         y0 = ix[K.W_Y0]
+        if finite_only:
+            aux = w[ix[K.W_AUX] : ix[K.W_AUX] + K.N_AUX * n]
+            if not (np.all(np.isfinite(w[y0 : y0 + 2 * n])) and np.all(np.isfinite(aux))):
+                return  # a diverged run keeps its finite samples only: no NaN in a result
         self.t[k] = t
         self.y[k] = w[y0 : y0 + 2 * n]
         self.aux[k] = w[ix[K.W_AUX] : ix[K.W_AUX] + K.N_AUX * n].reshape(K.N_AUX, n)
@@ -419,7 +423,7 @@ def _run(
                 flag, ddq = stage(4 if j else 0, t, ddq)
             recorded = j % record_every == 0 or j == nsteps or bool(flag & fatal)
             if recorded:
-                rec.add(t, w, ix)
+                rec.add(t, w, ix, finite_only=bool(flag & NONF))
                 rec.steps = j
             if flag & fatal or j == nsteps:
                 break

@@ -93,6 +93,9 @@ def test_divergence_is_reported(plant: nb.Plant) -> None:
     r = nb.simulate(plant, ctrl, nb.Sinusoid(amplitude=0.3, frequency=5.0), duration=0.5, dt=1e-3, dq0=[1.0, 1.0])
     assert r.status == "diverged" and r.t_end < 0.5
     assert "diverged" in r.message
+    for name in ("q", "dq", "e1", "tau", "dtau"):
+        assert np.all(np.isfinite(getattr(r, name))), name
+    assert np.isfinite(r.max_abs_e1()).all()
 
 
 def test_interrupt_keeps_a_result(plant: nb.Plant) -> None:
