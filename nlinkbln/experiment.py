@@ -181,7 +181,7 @@ class Experiment:
                 c, **({"kp": k1} if k1 is not None else {}), **({"kd": k2} if k2 is not None else {})
             )
         else:
-            c = dataclasses.replace(
+            c = dataclasses.replace(  # type: ignore[type-var]
                 c, **({"k1": k1} if k1 is not None else {}), **({"K2": k2} if k2 is not None else {})
             )
         return dataclasses.replace(self, controller=c)

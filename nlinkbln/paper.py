@@ -350,7 +350,8 @@ def check_claims(results: Mapping[str, SimulationResult], *, bound: float = BOUN
 
     claims = []
     # 1 ------------------------------------------------------------------------------
-    ev, ok = {}, True
+    ev: dict[str, Any] = {}
+    ok = True
     for g in GAINS:
         for k in KINDS:
             r = get(k, True, g)
@@ -369,7 +370,8 @@ def check_claims(results: Mapping[str, SimulationResult], *, bound: float = BOUN
         )
     )
     # 2 ------------------------------------------------------------------------------
-    ev, ok = {}, True
+    ev = {}
+    ok = True
     for g in GAINS:
         peaks = {k: (_peak(r) if (r := get(k, True, g)) is not None else math.nan) for k in KINDS}
         rms = {
@@ -392,7 +394,8 @@ def check_claims(results: Mapping[str, SimulationResult], *, bound: float = BOUN
         )
     )
     # 3 ------------------------------------------------------------------------------
-    ev, ok = {}, True
+    ev = {}
+    ok = True
     for k in KINDS:
         lo, hi = get(k, True, 5.0), get(k, True, 50.0)
         if lo is None or hi is None:
@@ -411,7 +414,8 @@ def check_claims(results: Mapping[str, SimulationResult], *, bound: float = BOUN
         )
     )
     # 4 ------------------------------------------------------------------------------
-    ev, ok = {}, True
+    ev = {}
+    ok = True
     for k in ("state-feedback", "output-feedback"):
         u5, u50, c50 = get(k, False, 5.0), get(k, False, 50.0), get(k, True, 50.0)
         if u5 is None or u50 is None or c50 is None:
@@ -442,7 +446,8 @@ def check_claims(results: Mapping[str, SimulationResult], *, bound: float = BOUN
         )
     )
     # 5 ------------------------------------------------------------------------------
-    ev, ok = {}, True
+    ev = {}
+    ok = True
     for k in KINDS:
         a, b0 = get(k, True, 5.0), get(k, True, 5.0, disturbance=False)
         if a is None or b0 is None:

@@ -252,7 +252,9 @@ def _extent(
     tip_gid = (
         max(range(vmodel.ngeoms), key=lambda i: (vmodel.geometryObjects[i].parentJoint, i)) if vmodel.ngeoms else None
     )
-    pts, tip, tip_d = [], [], []
+    pts: list[np.ndarray] = []
+    tip: list[np.ndarray] = []
+    tip_d: list[np.ndarray] = []
     for qs, store in ((q_pin, tip), (qd_pin, tip_d)):
         for q in qs:
             pin.forwardKinematics(model, data, q)

@@ -237,7 +237,9 @@ def _factorisation(c: np.ndarray, eta2: np.ndarray) -> tuple[np.ndarray, np.ndar
     """
     if not np.all(eta2 == eta2[0]):
         return None
-    values, dims, idx = [], [], np.empty(c.shape, dtype=float)
+    values: list[float] = []
+    dims: list[int] = []
+    idx = np.empty(c.shape, dtype=float)
     for j in range(c.shape[1]):
         uniq, inv = np.unique(c[:, j], return_inverse=True)
         idx[:, j] = len(values) + inv
