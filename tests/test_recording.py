@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import io
+import os
 import re
 import shutil
+import signal
 import subprocess
 import tempfile
 from pathlib import Path
@@ -124,34 +126,49 @@ def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str], paper_res
     assert not (tmp_path / "o.html").exists()
 
 
-def _screenshot(html: Path, png: Path) -> np.ndarray:
+def _screenshot(html: Path, png: Path, *, attempts: int = 3, timeout: float = 60.0) -> np.ndarray:
+    """A headless Chromium screenshot of ``html``.
+
+    Chromium has been seen to hang once in a while on a fresh machine (once in about 30 runs
+    here), so each attempt runs in its own process group, is killed after ``timeout`` s, and
+    is retried.
+    """
     from PIL import Image
 
-    profile = tempfile.mkdtemp()
-    cmd = [
-        CHROMIUM,
-        "--headless=new",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--enable-unsafe-swiftshader",
-        "--use-angle=swiftshader",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        f"--user-data-dir={profile}",
-        "--window-size=640,480",
-        "--hide-scrollbars",
-        "--virtual-time-budget=3000",
-        f"--screenshot={png}",
-        html.resolve().as_uri(),
-    ]
-    try:
-        subprocess.run(cmd, check=True, capture_output=True, timeout=120)
-    finally:
-        shutil.rmtree(profile, ignore_errors=True)
-    return np.asarray(Image.open(io.BytesIO(png.read_bytes())).convert("RGB"), dtype=float)
+    for _ in range(attempts):
+        profile = tempfile.mkdtemp()
+        png.unlink(missing_ok=True)
+        cmd = [
+            CHROMIUM,
+            "--headless=new",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--enable-unsafe-swiftshader",
+            "--use-angle=swiftshader",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--disable-dev-shm-usage",
+            f"--user-data-dir={profile}",
+            "--window-size=640,480",
+            "--hide-scrollbars",
+            "--virtual-time-budget=3000",
+            f"--screenshot={png}",
+            html.resolve().as_uri(),
+        ]
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        finally:
+            shutil.rmtree(profile, ignore_errors=True)
+        if png.is_file() and png.stat().st_size > 0:
+            return np.asarray(Image.open(io.BytesIO(png.read_bytes())).convert("RGB"), dtype=float)
+    pytest.fail(f"chromium gave no screenshot of {html.name} in {attempts} attempts of {timeout:g} s")
 
 
 @pytest.mark.browser
