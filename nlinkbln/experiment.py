@@ -153,23 +153,18 @@ class Experiment:
         if kind not in CONTROLLERS:
             raise ConfigurationError(f"unknown controller {kind!r}; expected one of {', '.join(CONTROLLERS)}")
         cls = CONTROLLERS[kind]
-        if isinstance(self.controller, cls):
+        if type(self.controller) is cls:  # not isinstance: OutputFeedback is a StateFeedback
             return self
         old = self.controller
         if cls is PDGravity:
             new: Controller = PDGravity(barrier=Quadratic(old.barrier.b))
         else:
-            kw = {"barrier": old.barrier}
+            # PD's barrier only reports; the BLF controllers start constrained
+            kw = {"barrier": LogBarrier(old.barrier.b) if isinstance(old, PDGravity) else old.barrier}
             if not isinstance(old, PDGravity):
                 kw.update(k1=old.k1, K2=old.K2)  # type: ignore[attr-defined]
             if issubclass(cls, StateFeedback) and isinstance(old, StateFeedback):
-                kw.update(
-                    {
-                        f.name: getattr(old, f.name)
-                        for f in dataclasses.fields(StateFeedback)
-                        if f.name not in kw and not f.name.startswith("_")
-                    }
-                )
+                kw.update({f.name: getattr(old, f.name) for f in dataclasses.fields(StateFeedback) if f.name not in kw})
             new = cls(**kw)
         return dataclasses.replace(self, controller=new)
 

@@ -348,8 +348,8 @@ def _entry_point(kernel: Any, example_args: tuple[Any, ...]) -> Any:
     try:
         from numba import typeof
 
-        kernel.compile(tuple(typeof(a) for a in example_args))
         sig = tuple(typeof(a) for a in example_args)
+        kernel.compile(sig)
         return kernel.overloads[sig].entry_point
     except Exception:  # pragma: no cover - depends on numba internals
         return kernel

@@ -112,6 +112,20 @@ def test_toml_round_trip_gives_the_same_run(
     assert run(capsys, "simulate", "--config", str(cfg), "--print-config")[1] == out
 
 
+def test_switching_controller_keeps_settings(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(capsys, "simulate", "--controller", "output-feedback", "--k1", "7", "--print-config")
+    cfg = tmp_path / "of.toml"
+    cfg.write_text(out)
+    code, out, _ = run(capsys, "simulate", "--config", str(cfg), "--controller", "state-feedback", "--print-config")
+    c = nb.Experiment.from_toml(out).controller
+    assert type(c) is nb.StateFeedback and c.k1 == 7.0
+    code, out, _ = run(capsys, "simulate", "--controller", "pd", "--print-config")
+    cfg.write_text(out)
+    code, out, _ = run(capsys, "simulate", "--config", str(cfg), "--controller", "model-based", "--print-config")
+    c = nb.Experiment.from_toml(out).controller
+    assert type(c) is nb.ModelBased and c.constrained
+
+
 def _write(tmp_path: Path, name: str, text: str) -> str:
     p = tmp_path / name
     p.write_text(text)

@@ -78,7 +78,7 @@ class Controller:
         raise NotImplementedError
 
     def config(self) -> dict[str, Any]:
-        """A plain dict of every parameter (see :func:`nlinkbln.config.controller_from_config`)."""
+        """A plain dict of every parameter; ``nlinkbln._serial.from_plain`` rebuilds the controller."""
         return to_plain(self)
 
     # helpers for subclasses
