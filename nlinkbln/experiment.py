@@ -235,6 +235,36 @@ class Experiment:
         return cls(**kw)
 
     @classmethod
+    def from_result(cls, result: Any) -> Experiment:
+        """The experiment that produced a :class:`~nlinkbln.result.SimulationResult` (to re-run it).
+
+        Raises:
+            ConfigurationError: The result came from a Python callable reference, which a
+                file cannot hold.
+        """
+        cfg = result.config
+        if "experiment" in cfg:
+            return cls.from_plain(cfg["experiment"], where="result.config.experiment")
+        ref = cfg.get("reference", {})
+        if ref.get("type") == "FunctionReference":
+            raise ConfigurationError("the result's reference was a Python function; it cannot be rebuilt from the file")
+        plant = cfg["plant"]
+        return cls(
+            robot=plant["robot"],
+            locked_joints=plant.get("locked_joints") or {},
+            controller=from_plain(cfg["controller"], where="result.config.controller"),
+            deadzone=from_plain(plant["deadzone"], where="result.config.plant.deadzone"),
+            disturbance=from_plain(plant["disturbance"], where="result.config.plant.disturbance"),
+            damping=plant.get("damping", True),
+            reference=from_plain(ref, where="result.config.reference"),
+            duration=cfg["duration"],
+            dt=cfg["dt"],
+            q0=cfg.get("q0"),
+            dq0=cfg.get("dq0"),
+            record_every=cfg.get("record_every"),
+        )
+
+    @classmethod
     def from_toml(cls, text: str, *, where: str = "config") -> Experiment:
         """Parse TOML text (see :meth:`to_toml`)."""
         try:

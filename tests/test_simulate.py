@@ -165,3 +165,21 @@ def test_load_errors(tmp_path: Path) -> None:
     np.savez(other, x=np.zeros(3))
     with pytest.raises(nb.ResultFileError, match="not an nlinkbln result"):
         nb.SimulationResult.load(other)
+
+
+def test_a_saved_result_reruns_exactly(plant: nb.Plant, tmp_path: Path) -> None:
+    r = nb.simulate(
+        plant, nb.OutputFeedback(k1=7.0, barrier=nb.LogBarrier([0.005, 0.006])), duration=0.1, q0=[0.001, 0.0]
+    )
+    back = nb.SimulationResult.load(r.save(tmp_path / "r.npz"))
+    again = nb.Experiment.from_result(back).run()
+    np.testing.assert_array_equal(again.q, r.q)
+    np.testing.assert_array_equal(again.tau, r.tau)
+    f = nb.simulate(
+        plant,
+        nb.StateFeedback(),
+        nb.FunctionReference(lambda t: (np.zeros(2), np.zeros(2), np.zeros(2))),
+        duration=0.01,
+    )
+    with pytest.raises(nb.ConfigurationError, match="Python function"):
+        nb.Experiment.from_result(f)
