@@ -113,16 +113,16 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar")
 
     rc = add("record", "turn a saved result into a self-contained meshcat HTML animation")
-    rc.add_argument("result", type=Path, metavar="RESULT.npz")
-    rc.add_argument("--out", type=Path, required=True, metavar="HTML")
+    rc.add_argument("result", type=Path, metavar="RESULT.npz", help="a result written by simulate or reproduce")
+    rc.add_argument("--out", type=Path, required=True, metavar="HTML", help="the HTML file to write")
     rc.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
     rc.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1 = real time)")
     rc.add_argument("--no-ghost", action="store_true", help="do not draw the desired pose")
 
     add("robots", "list the built-in and example-robot-data robots")
     i = add("info", "print a robot's joints: types, limits, masses")
-    i.add_argument("spec", metavar="SPEC")
-    i.add_argument("--lock", action="append", default=None, metavar="JOINT")
+    i.add_argument("spec", metavar="SPEC", help="built-in name, example-robot-data name or URDF path")
+    i.add_argument("--lock", action="append", default=None, metavar="JOINT", help="freeze a joint (repeatable)")
 
     b = add("bench", "time the simulator per RK4 step")
     b.add_argument("--json", action="store_true", help="print a JSON list")
