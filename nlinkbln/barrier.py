@@ -18,17 +18,10 @@ from .exceptions import ConfigurationError
 __all__ = ["LogBarrier", "Quadratic"]
 
 
-@register
-@dataclass(frozen=True)
-class LogBarrier:
-    """V1 = 1/2 sum ln(b_i^2 / (b_i^2 - e1_i^2)), eq. (15); finite only for |e1_i| < b_i.
+class _Bounded:
+    """The bound b shared by both barriers: validated once, broadcast per joint."""
 
-    Attributes:
-        b: The bound on |e1_i| [rad or m], a number or one per joint, > 0.
-    """
-
-    b: Any = 0.005
-    constrained = True
+    b: Any
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "b", as_tuple(self.b))
@@ -39,6 +32,19 @@ class LogBarrier:
     def bound(self, n: int) -> np.ndarray:
         """b as an (n,) array."""
         return per_joint("bound b", self.b, n, positive=True)
+
+
+@register
+@dataclass(frozen=True)
+class LogBarrier(_Bounded):
+    """V1 = 1/2 sum ln(b_i^2 / (b_i^2 - e1_i^2)), eq. (15); finite only for |e1_i| < b_i.
+
+    Attributes:
+        b: The bound on |e1_i| [rad or m], a number or one per joint, > 0.
+    """
+
+    b: Any = 0.005
+    constrained = True
 
     def value(self, e1: Any) -> np.ndarray:
         """V1(e1); +inf outside the domain |e1_i| < b_i."""
@@ -62,7 +68,7 @@ class LogBarrier:
 
 @register
 @dataclass(frozen=True)
-class Quadratic:
+class Quadratic(_Bounded):
     """V1 = 1/2 e1^T e1: no constraint. ``b`` is kept only to report violations and draw it.
 
     Attributes:
@@ -71,16 +77,6 @@ class Quadratic:
 
     b: Any = 0.005
     constrained = False
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "b", as_tuple(self.b))
-        bb = np.asarray(self.b, dtype=float)
-        if np.any(~np.isfinite(bb)) or np.any(bb <= 0):
-            raise ConfigurationError(f"bound b must be > 0 on every joint, got {self.b!r}")
-
-    def bound(self, n: int) -> np.ndarray:
-        """b as an (n,) array."""
-        return per_joint("bound b", self.b, n, positive=True)
 
     def value(self, e1: Any) -> np.ndarray:
         """V1(e1) = 1/2 e1^T e1."""

@@ -142,12 +142,7 @@ class RobotModel:
         dirs = tuple(package_dirs) or _default_package_dirs(urdf)
         locked = _resolve_locked(model, locked_joints, urdf)
         if locked:
-            ids = [model.getJointId(name) for name in locked]
-            q_ref = pin.neutral(model)
-            for name, value in locked.items():
-                jid = model.getJointId(name)
-                q_ref[model.joints[jid].idx_q] = value
-            model = pin.buildReducedModel(model, ids, q_ref)
+            model = pin.buildReducedModel(model, *_lock_arguments(model, locked))
         return cls(
             model=model, source=source or str(urdf), urdf_path=urdf.resolve(), package_dirs=dirs, locked_joints=locked
         )
@@ -259,11 +254,7 @@ class RobotModel:
             raise RobotModelError(f"{urdf}: cannot load the visual geometry: {_one_line(exc)}") from None
         if not self.locked_joints:
             return full, geom
-        ids = [full.getJointId(name) for name in self.locked_joints]
-        q_ref = pin.neutral(full)
-        for name, value in self.locked_joints.items():
-            q_ref[full.joints[full.getJointId(name)].idx_q] = value
-        model, geoms = pin.buildReducedModel(full, [geom], ids, q_ref)
+        model, geoms = pin.buildReducedModel(full, [geom], *_lock_arguments(full, self.locked_joints))
         return model, geoms[0]
 
     def spec(self) -> dict[str, Any]:
@@ -422,6 +413,17 @@ def _check_joint_kinds(model: Any, urdf: Path) -> None:
 def _default_package_dirs(urdf: Path) -> tuple[str, ...]:
     """``package://name/...`` is looked up in the ancestors of the URDF's folder."""
     return tuple(str(p) for p in list(urdf.resolve().parents)[:4])
+
+
+def _lock_arguments(model: Any, locked: Mapping[str, float]) -> tuple[list[int], np.ndarray]:
+    """(joint ids, reference configuration) for ``pin.buildReducedModel``: locked joints at their values."""
+    q_ref = pin.neutral(model)
+    ids = []
+    for name, value in locked.items():
+        jid = model.getJointId(name)
+        ids.append(jid)
+        q_ref[model.joints[jid].idx_q] = value
+    return ids, q_ref
 
 
 def _resolve_locked(model: Any, locked: Sequence[str] | Mapping[str, float], urdf: Path) -> dict[str, float]:
