@@ -5,7 +5,11 @@ Implements W. He, A. O. David, Z. Yin, C. Sun, "Neural Network Control of a Robo
 Manipulator With Input Deadzone and Output Constraint", IEEE Trans. SMC: Systems, 46(6), 2016.
 """
 
-from .barrier import LogBarrier, Quadratic
+from ._numba_cache import choose_cache_dir
+
+choose_cache_dir()  # before numba is imported: it reads NUMBA_CACHE_DIR once
+
+from .barrier import LogBarrier, Quadratic  # noqa: E402
 from .controllers import (
     Controller,
     GainWarning,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -64,3 +65,31 @@ def as_tuple(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return tuple(as_tuple(v) for v in value)
     return value
+
+
+def output_dir(name: str, path: Any) -> Path:
+    """A folder that can be created or written: not an existing file, not under a file."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ConfigurationError(f"{name} {str(p)!r} is an existing file; give a folder to write into")
+    _no_file_above(name, p)
+    return p
+
+
+def output_file(name: str, path: Any) -> Path:
+    """A file path that can be written: not a directory, not under a file."""
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigurationError(f"{name} {str(p)!r} is a directory; give a file name, e.g. {str(p / 'motion.html')!r}")
+    _no_file_above(name, p.parent)
+    return p
+
+
+def _no_file_above(name: str, p: Path) -> None:
+    for parent in (p, *p.parents):
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConfigurationError(
+                    f"{name} {str(p)!r} is under {str(parent)!r}, which is a file; give a path inside a folder"
+                )
+            return

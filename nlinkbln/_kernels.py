@@ -189,6 +189,8 @@ def dz_inverse(kind, br, bl, mr, ml, humps, u):
     if u < 0.0:
         return bl - (-u) ** (1.0 / 3.0)
     m = humps.shape[0]
+    if m == 0:
+        return br  # no hump tabulated (b_r beyond the table's range): nothing above 0 is reachable
     for j in range(m):
         if humps[j, 2] >= u:
             # safeguarded Newton on the rising side [start, argmax], where D is increasing
@@ -213,11 +215,17 @@ def dz_inverse(kind, br, bl, mr, ml, humps, u):
 
 # ---- disturbance ------------------------------------------------------------------------
 @njit(cache=True, inline="always")
-def disturbance(fp, ix, t, i, n):
-    """f_dis_i(t) = A (1 - exp(-r t)) sin(w t) + held Gaussian noise sample."""
+def disturbance_known(fp, ix, t, i, n):
+    """The deterministic part A (1 - exp(-r t)) sin(w t) of f_dis_i(t) (what a model may know)."""
     o = ix[F_DIS]
     A, r, om = fp[o + i], fp[o + n + i], fp[o + 2 * n + i]
-    f = A * (1.0 - math.exp(-r * t)) * math.sin(om * t)
+    return A * (1.0 - math.exp(-r * t)) * math.sin(om * t)
+
+
+@njit(cache=True, inline="always")
+def disturbance(fp, ix, t, i, n):
+    """f_dis_i(t) = A (1 - exp(-r t)) sin(w t) + held Gaussian noise sample."""
+    f = disturbance_known(fp, ix, t, i, n)
     rows = ix[I_NNOISE]
     if rows > 0:
         k = int(t / fp[ix[F_NOISEDT]])
@@ -582,7 +590,8 @@ def model_stage(s, t, dt, w, ix, fp, R, C):
     """Controller + plant input after :func:`model_prepare` (s in 0-3).
 
     Model-based, eq. (25): ``R`` = RNEA(q, q', alpha') = M alpha' + C q' + G and ``C`` the
-    Coriolis matrix, so C alpha + G + M alpha' = R - C e2. PD + gravity: ``R`` = G.
+    Coriolis matrix, so C alpha + G + M alpha' = R - C e2; the plant's viscous damping d q'
+    is part of the known model and is added too. PD + gravity: ``R`` = G.
     """
     n = ix[I_N]
     odq = ix[W_YS] + n
@@ -590,7 +599,7 @@ def model_stage(s, t, dt, w, ix, fp, R, C):
     oe1, oe2, obar = _row(ix, A_E1), _row(ix, A_E2), _row(ix, A_BAR)
     odqd, otau = _row(ix, A_DQD), _row(ix, A_TAU)
     k1, k2 = ix[F_K1], ix[F_K2]
-    dz = ix[F_DZ]
+    dz, damp = ix[F_DZ], ix[F_DAMP]
     kind = ix[I_DZKIND]
     hump = ix[F_HUMP]
     nh = ix[I_NHUMP]
@@ -607,7 +616,8 @@ def model_stage(s, t, dt, w, ix, fp, R, C):
             for j in range(n):
                 acc -= (fp[k2 + i * n + j] + C[i, j]) * w[oe2 + j]
             if ix[I_FFDIS] == 1:
-                acc += disturbance(fp, ix, ts, i, n)
+                acc += disturbance_known(fp, ix, ts, i, n)  # the noise is never known
+            acc += fp[damp + i] * w[odq + i]  # the model includes the plant's viscous damping
             # the model-based law knows D and commands tau = D^-1(u) (READING.md)
             humps = fp[hump + i * nh * 3 : hump + (i + 1) * nh * 3].reshape((nh, 3))
             w[otau + i] = dz_inverse(

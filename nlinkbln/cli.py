@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ._checks import output_dir
 from .exceptions import ConfigurationError, NlinkblnError
 
 EXIT_ERROR = 2
@@ -215,7 +216,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         return 0
     if args.out is None:
         raise ConfigurationError("simulate needs --out DIR (or --print-config)")
-    out: Path = args.out
+    out = output_dir("--out", args.out)
     quiet = args.quiet or not sys.stderr.isatty()
     if not args.quiet:
         print(
@@ -224,6 +225,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         )
         if exp.notes:
             print(f"nlinkbln: {exp.notes}", file=sys.stderr)
+        print(f"nlinkbln: {exp.describe()}", file=sys.stderr)
     t0 = time.perf_counter()
     bar = _bar(exp.duration, quiet)
     last = [0.0]

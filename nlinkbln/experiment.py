@@ -61,7 +61,9 @@ class Experiment:
         dt: RK4 step [s].
         q0, dq0: Initial state (None: on the reference, at rest).
         record_every: Keep every k-th step (None: every 1 ms).
-        notes: Why the defaults are what they are (printed with the run, stored in the result).
+        notes: Where the settings came from (free text, printed with the run). The values
+            themselves are described by :meth:`describe`, computed from the fields, so an
+            edited configuration is never described by stale numbers.
     """
 
     robot: str = "paper-2dof"
@@ -100,11 +102,38 @@ class Experiment:
             raise ConfigurationError(f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}")
         if spec == "paper-2dof" and not locked_joints:
             ctrl = _paper_controller(controller)
-            return cls(
-                robot=spec, controller=ctrl, notes="paper-2dof: the paper's Section IV settings (gain 5, b = 0.005)"
-            )
+            return cls(robot=spec, controller=ctrl, notes="paper-2dof: the paper's Section IV settings")
         robot = load_robot(spec, locked_joints=locked_joints)
         return generic_defaults(robot, controller=controller)
+
+    def describe(self) -> str:
+        """One line naming the values this experiment runs with (gains, bound, plant, reference).
+
+        Computed from the fields each time, so it matches a configuration edited in TOML.
+        """
+        c = self.controller
+        gains = (
+            f"kp = {_short(c.kp)}, kd = {_short(c.kd)}"
+            if isinstance(c, PDGravity)
+            else f"k1 = {_short(c.k1)}, K2 = {_short(c.K2)}"  # type: ignore[attr-defined]
+        )
+        parts = [f"{c.name}: b = {_short(c.barrier.b)}", gains]
+        if isinstance(c, StateFeedback):
+            parts.append(f"Gamma = {_short(c.gamma)}, sigma = {_short(c.sigma)}")
+        if isinstance(c, OutputFeedback):
+            parts.append(f"observer eps = {c.observer.eps:g}")
+        dz = self.deadzone
+        dz_fields = ", ".join(f"{f.name} = {_short(getattr(dz, f.name))}" for f in dataclasses.fields(dz))
+        parts.append(f"{type(dz).__name__}({dz_fields})")
+        parts.append(f"disturbance amplitude {_short(self.disturbance.amplitude)}")
+        ref = self.reference
+        if isinstance(ref, Sinusoid):
+            parts.append(
+                f"reference offset {_short(ref.offset)} + {_short(ref.amplitude)} sin({_short(ref.frequency)} t)"
+            )
+        else:
+            parts.append(f"reference {type(ref).__name__}")
+        return "; ".join(parts)
 
     # ---------------------------------------------------------------- build
     def load_robot(self) -> RobotModel:
@@ -144,7 +173,7 @@ class Experiment:
             dq0=self.dq0,
             record_every=self.record_every,
             progress=progress,
-            metadata={"experiment": self.to_plain(), "label": ctrl.name},
+            metadata={"experiment": self.to_plain(), "label": ctrl.name, "settings": self.describe()},
         )
 
     # ------------------------------------------------------------ overrides
@@ -274,6 +303,20 @@ class Experiment:
         return cls.from_plain(d, where=where)
 
 
+def _short(v: Any) -> str:
+    """A number, or a list of numbers, in 4 significant digits; equal entries shown once."""
+    a = np.asarray(v, dtype=float)
+    if a.ndim and a.size and np.all(a == a.flat[0]) and (a.ndim == 1 or a.shape[0] != a.shape[-1]):
+        a = a.flat[0]
+    if a.ndim == 2 and np.all(a == np.diag(np.diag(a))):
+        a = np.diag(a)
+        if np.all(a == a[0]):
+            a = a[0]
+    if a.ndim == 0:
+        return f"{float(a):.4g}"
+    return "[" + ", ".join(f"{x:.4g}" for x in a.ravel()) + "]"
+
+
 def _tomlable(v: Any) -> Any:
     if isinstance(v, dict):
         return {k: _tomlable(x) for k, x in v.items() if x is not None}
@@ -359,11 +402,7 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
     br = np.maximum(0.02 * effort, 0.5)
     dz = LinearDeadzone(b_r=br.tolist(), b_l=(-br).tolist(), m_r=1.0, m_l=1.0)
     dist = Disturbance(amplitude=(0.02 * effort).tolist())
-    notes = (
-        f"{robot.source}: generic defaults: sinusoids of {np.round(amp, 3).tolist()} at {omega} rad/s around "
-        f"{np.round(nominal, 3).tolist()}, b = {b}, k1 = K2 = 5, linear deadzone +-{np.round(br, 2).tolist()}, "
-        f"disturbance amplitude {np.round(0.02 * effort, 2).tolist()}"
-    )
+    notes = f"{robot.source}: generic defaults (nlinkbln.experiment.generic_defaults)"
     return Experiment(
         robot=robot.source,
         locked_joints=dict(robot.locked_joints),

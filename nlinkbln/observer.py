@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ._checks import as_tuple, positive_scalar
+from ._checks import as_tuple, finite, per_joint, positive_scalar
 from ._serial import register
 from .exceptions import ConfigurationError
 
@@ -34,14 +34,21 @@ class HighGainObserver:
         lam: lambda_bar_1 .. lambda_bar_{r-1}; s^r + lam_1 s^(r-1) + ... + 1 must be Hurwitz.
             The paper's "lambda = [4, 2]" is read as lambda_1 = 4 of the order-2 observer of
             (46)-(47) (READING.md: poles near -7500 1/s).
+        dq0_estimate: An initial estimate of q'(0) [rad/s or m/s] per joint (one value or n),
+            which sets pi_2(0) = eps * dq0_estimate. None (default): pi_2(0) = 0, since output
+            feedback measures q only and cannot start from the true velocity.
     """
 
     eps: float = 0.0005
     lam: Any = (4.0,)
+    dq0_estimate: Any = None
 
     def __post_init__(self) -> None:
         positive_scalar("observer eps", self.eps)
         object.__setattr__(self, "lam", as_tuple(np.atleast_1d(np.asarray(self.lam, dtype=float))))
+        if self.dq0_estimate is not None:
+            finite("observer dq0_estimate", self.dq0_estimate)
+            object.__setattr__(self, "dq0_estimate", as_tuple(self.dq0_estimate))
         lam = np.asarray(self.lam, dtype=float)
         if lam.ndim != 1 or lam.size < 1 or not np.all(np.isfinite(lam)):
             raise ConfigurationError(f"observer lam must hold r - 1 >= 1 finite numbers, got {self.lam!r}")
@@ -88,13 +95,16 @@ class HighGainObserver:
         return np.asarray(pi, dtype=float)[:, 1] / self.eps
 
     def initial_state(self, q0: Any) -> np.ndarray:
-        """pi(0) with pi_1 = q(0) and the rest 0, shape (n, r): no peaking when q(0) != 0.
+        """pi(0) with pi_1 = q(0), pi_2 = eps * dq0_estimate (0 without one), the rest 0; shape (n, r).
 
-        For the paper case q(0) = 0, so this is the paper's pi(0) = 0.
+        Starting pi_1 at the measured q(0) avoids peaking when q(0) != 0. For the paper case
+        q(0) = 0, so this is the paper's pi(0) = 0.
         """
-        q = np.asarray(q0, dtype=float)
+        q = np.atleast_1d(np.asarray(q0, dtype=float))
         p = np.zeros((q.size, self.order))
         p[:, 0] = q
+        if self.dq0_estimate is not None:
+            p[:, 1] = self.eps * per_joint("observer dq0_estimate", self.dq0_estimate, q.size)
         return p
 
     def exact_step(self, pi: Any, x1_start: Any, x1_end: Any, dt: float) -> np.ndarray:

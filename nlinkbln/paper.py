@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from ._checks import output_dir
 from ._serial import to_plain
 from .barrier import LogBarrier, Quadratic
 from .controllers import ModelBased, OutputFeedback, StateFeedback
@@ -32,7 +33,7 @@ from .deadzone import NonlinearDeadzone
 from .disturbance import Disturbance
 from .exceptions import ConfigurationError, NlinkblnError
 from .plant import Plant
-from .result import SimulationResult
+from .result import SimulationResult, source_hash
 from .robot import load_robot
 from .trajectory import Sinusoid
 
@@ -165,6 +166,7 @@ def _case_key(case: PaperCase, duration: float, dt: float) -> str:
         "duration": duration,
         "dt": dt,
         "version": __version__,
+        "source": source_hash(),
     }
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -748,7 +750,7 @@ def reproduce(
         raise ConfigurationError(f"duration must be a number > 0, got {duration!r}")
     if jobs is not None and jobs < 1:
         raise ConfigurationError(f"jobs must be >= 1, got {jobs}")
-    out = Path(out)
+    out = output_dir("out", out)
     t0 = time.perf_counter()
     results = run_cases(CASES, out, jobs=jobs, duration=float(duration), dt=dt, show_progress=show_progress)
     claims = check_claims(results)

@@ -16,7 +16,6 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -25,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from ._checks import output_file
+from ._io import write_atomic
 from .exceptions import ConfigurationError, NlinkblnError, ResultFileError
 from .result import SimulationResult
 
@@ -165,6 +166,7 @@ def record(
         raise ConfigurationError(f"fps must be > 0, got {fps!r}")
     if not (np.isfinite(speed) and speed > 0):
         raise ConfigurationError(f"speed must be > 0, got {speed!r}")
+    out = output_file("out", out)
     res = result if isinstance(result, SimulationResult) else SimulationResult.load(result)
     robot = _robot_of(res)
     if robot.n != res.n:
@@ -225,15 +227,7 @@ def record(
         finally:
             vis.window.zmq_socket.close(linger=0)
     html = _title(html, f"nlinkbln: {res.config.get('label', 'run')} on {robot.source}")
-    fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(html)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(out, lambda fh: fh.write(html), text=True)
     return {"frames": int(len(idx)), "bytes": out.stat().st_size, "seconds": time.perf_counter() - t0}
 
 

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field, fields
 from importlib import metadata
@@ -13,9 +14,10 @@ from typing import Any
 
 import numpy as np
 
+from ._io import write_atomic
 from .exceptions import ResultFileError
 
-__all__ = ["STATUSES", "SimulationResult", "package_versions"]
+__all__ = ["STATUSES", "SimulationResult", "package_versions", "source_hash"]
 
 STATUSES = ("completed", "constraint_violated", "diverged", "interrupted")
 _FORMAT = "nlinkbln-result-1"
@@ -23,14 +25,32 @@ _ARRAYS = ("t", "q", "dq", "qd", "dqd", "e1", "e2", "tau", "dtau", "fdis", "dq_h
 
 
 def package_versions() -> dict[str, str]:
-    """Versions of nlinkbln and the packages that shape a result."""
+    """Versions of nlinkbln and the packages that shape a result, plus nlinkbln's :func:`source_hash`."""
     out = {}
     for name in ("nlinkbln", "pin", "numpy", "numba", "example-robot-data-loaders"):
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             out[name] = "not installed"
+    out["nlinkbln-source"] = source_hash()
     return out
+
+
+@functools.cache
+def source_hash() -> str:
+    """SHA-256 (16 hex digits) of the package's own source and built-in URDFs.
+
+    It changes with any edit of the code, where the version string does not, so caches of
+    runs (``reproduce``, sweeps) key on it.
+    """
+    from .robot import builtin_urdf_dir
+
+    h = hashlib.sha256()
+    pkg = Path(__file__).resolve().parent
+    files = sorted(pkg.rglob("*.py")) + sorted(builtin_urdf_dir().glob("*.urdf"))
+    for f in files:
+        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
 
 
 @dataclass(eq=False)
@@ -129,14 +149,18 @@ class SimulationResult:
     def summary(self) -> dict[str, Any]:
         """The metrics as a JSON-friendly dict (what ``summary.json`` holds)."""
         fv = self.first_violation_time()
+        ctrl = self.config.get("controller", {})
         return {
             "status": self.status,
             "message": self.message,
             "t_end": self.t_end,
-            "controller": self.config.get("controller", {}).get("type"),
+            "controller": ctrl.get("type"),
+            "label": self.config.get("label"),
             "constrained": self.constrained,
+            "integrator": self.config.get("integrator", "rk4"),
             "joint_names": list(self.joint_names),
             "bound": self.bound.tolist(),
+            **_gains(ctrl, self.n),
             "max_abs_e1": self.max_abs_e1().tolist(),
             "rms_e1": _nan_to_none(self.rms_e1()),
             "violated": self.violated(),
@@ -178,14 +202,7 @@ class SimulationResult:
         }
         arrays = {name: np.asarray(getattr(self, name)) for name in _ARRAYS}
         arrays["meta_json"] = np.array(json.dumps(meta, allow_nan=True))
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_atomic(path, lambda fh: np.savez_compressed(fh, **arrays))  # type: ignore[arg-type]
         return path
 
     @classmethod
@@ -204,7 +221,7 @@ class SimulationResult:
                     raise ResultFileError(f"{path} is an .npz file but not an nlinkbln result (no meta_json)")
                 meta = json.loads(str(z["meta_json"]))
                 arrays = {name: z[name] for name in _ARRAYS if name in z.files}
-        except (OSError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
             raise ResultFileError(f"{path} is not a readable nlinkbln result ({type(exc).__name__}: {exc})") from None
         if meta.get("format") != _FORMAT:
             raise ResultFileError(f"{path}: unknown result format {meta.get('format')!r}, expected {_FORMAT!r}")
@@ -213,6 +230,20 @@ class SimulationResult:
             raise ResultFileError(f"{path}: result is missing arrays {missing}")
         kw = {f.name: meta[f.name] for f in fields(cls) if f.name in meta and f.name not in _ARRAYS}
         return cls(**arrays, **kw)
+
+
+def _gains(ctrl: dict[str, Any], n: int) -> dict[str, Any]:
+    """The controller's gains per joint: k1 and the diagonal of K2 (PD: kp and kd); a full
+    matrix is kept whole as ``K2_matrix``."""
+    out: dict[str, Any] = {}
+    for first, second in (("k1", "K2"), ("kp", "kd")):
+        if first in ctrl:
+            out[first] = np.broadcast_to(np.asarray(ctrl[first], dtype=float), (n,)).tolist()
+            m = np.asarray(ctrl[second], dtype=float)
+            out[second] = (np.diag(m) if m.ndim == 2 else np.broadcast_to(m, (n,))).tolist()
+            if m.ndim == 2 and np.any(m != np.diag(np.diag(m))):
+                out[f"{second}_matrix"] = m.tolist()
+    return out
 
 
 def _nan_to_none(a: np.ndarray) -> list[float | None]:

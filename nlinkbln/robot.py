@@ -7,6 +7,7 @@ conversion stays inside this module (:meth:`RobotModel.to_pinocchio`).
 
 from __future__ import annotations
 
+import importlib.resources
 import math
 import os
 import xml.etree.ElementTree as ET
@@ -36,7 +37,15 @@ _PRISMATIC = ("JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismat
 
 
 def builtin_urdf_dir() -> Path:
-    """The folder holding the built-in URDF files (the repository's ``urdf/``)."""
+    """The folder holding the built-in URDF files.
+
+    An installed wheel carries them as package data (``nlinkbln/urdf/``, mapped from the
+    repository's ``urdf/`` at build time); an editable install or a checkout reads the
+    repository's ``urdf/`` itself.
+    """
+    packaged = importlib.resources.files("nlinkbln") / "urdf"
+    if packaged.is_dir():
+        return Path(str(packaged))
     return Path(__file__).resolve().parent.parent / "urdf"
 
 
@@ -128,6 +137,8 @@ class RobotModel:
             RobotModelError: Missing or malformed file, unsupported joint, unknown locked joint.
         """
         urdf = Path(path).expanduser()
+        if urdf.is_dir():
+            raise RobotModelError(f"{str(urdf)!r} is a directory; give the path of a .urdf file inside it")
         if not urdf.is_file():
             raise RobotModelError(
                 f"URDF file {str(urdf)!r} does not exist; give a path to a .urdf file, "
@@ -370,7 +381,7 @@ def load_robot(spec: str | os.PathLike[str], *, locked_joints: Sequence[str] | M
     s = os.fspath(spec)
     if s in BUILTIN_ROBOTS:
         return RobotModel.builtin(s, locked_joints=locked_joints)
-    if s.lower().endswith((".urdf", ".xml")) or os.sep in s or Path(s).is_file():
+    if s.lower().endswith((".urdf", ".xml")) or os.sep in s or Path(s).exists():
         return RobotModel.from_urdf(s, locked_joints=locked_joints)
     return RobotModel.from_example_robot_data(s, locked_joints=locked_joints)
 

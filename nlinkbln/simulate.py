@@ -13,6 +13,7 @@ import pinocchio as pin
 
 from . import _kernels as K
 from ._checks import per_joint, positive_scalar
+from ._numba_cache import announce_compilation
 from ._program import Program
 from ._serial import to_plain
 from .controllers.base import Controller, GainWarning
@@ -338,20 +339,36 @@ class _Recorder:
         )
 
 
-def _entry_point(kernel: Any, example_args: tuple[Any, ...]) -> Any:
-    """The compiled function behind a numba dispatcher, for these argument types.
+def _entry_point(kernel: Any, args: tuple[Any, ...]) -> Any:
+    """The compiled function behind a numba dispatcher, for the types of ``args``.
 
-    Calling it skips numba's per-call type dispatch (about 0.2 us of the 1.4 us a stage
-    call costs); the argument types in the loop never change, so the check is not needed.
+    Calling it skips numba's per-call type and layout dispatch (about 0.2 us of the 1.4 us a
+    stage call costs), so the checks it skips are made here, once: ``args`` must be the very
+    arrays (or arrays of the same kind as those) the loop passes, and each array must be
+    C-contiguous float64 or int64, since the entry point reads raw memory in that layout.
     Falls back to the dispatcher if numba's internals differ.
-    """
-    try:
-        from numba import typeof
 
-        sig = tuple(typeof(a) for a in example_args)
-        kernel.compile(sig)
+    Raises:
+        ConfigurationError: An argument is not a C-contiguous float64/int64 array or a scalar.
+    """
+    from numba import typeof
+
+    for k, a in enumerate(args):
+        if isinstance(a, np.ndarray):
+            if a.dtype not in (np.float64, np.int64) or not a.flags.c_contiguous:
+                raise ConfigurationError(
+                    f"argument {k} of kernel {kernel.__name__} is a {a.dtype} array with "
+                    f"{'C' if a.flags.c_contiguous else 'non-C'} layout; expected C-contiguous float64 or int64"
+                )
+        elif not isinstance(a, (int, float)):
+            raise ConfigurationError(f"argument {k} of kernel {kernel.__name__} is a {type(a).__name__}, not a number")
+    sig = tuple(typeof(a) for a in args)
+    done = announce_compilation()
+    kernel.compile(sig)
+    done()
+    try:
         return kernel.overloads[sig].entry_point
-    except Exception:  # pragma: no cover - depends on numba internals
+    except (AttributeError, KeyError):  # pragma: no cover - depends on numba internals
         return kernel
 
 
@@ -386,9 +403,17 @@ def _run(
     pd_mode = controller.mode == K.MODE_PD
     no_c = np.zeros((n, n))
     dal = w[ix[K.W_T] + K.T_DAL * n : ix[K.W_T] + (K.T_DAL + 1) * n]
-    rbf_stage = _entry_point(K.rbf_stage, (0, 0.0, dt, w, ix, fp, np.zeros(n)))
-    prepare = _entry_point(K.model_prepare, (0, 0.0, dt, w, ix, fp, np.zeros(n)))
-    model_stage = _entry_point(K.model_stage, (0, 0.0, dt, w, ix, fp, np.zeros(n), np.zeros((n, n))))
+    # the arrays Pinocchio returns in the loop, checked once against the compiled signatures
+    q_pin, dq0 = qp.copy(), dqs.copy()
+    ddq0 = aba(model, data, q_pin, dq0, u.copy())
+    R0 = rnea(model, data, q_pin, dq0, dq0) if not pd_mode else grav(model, data, q_pin)
+    C0 = cor(model, data, q_pin, dq0) if not pd_mode else no_c
+    if model_mode:
+        rbf_stage = None
+        prepare = _entry_point(K.model_prepare, (0, 0.0, dt, w, ix, fp, ddq0))
+        model_stage = _entry_point(K.model_stage, (0, 0.0, dt, w, ix, fp, R0, C0))
+    else:
+        rbf_stage = _entry_point(K.rbf_stage, (0, 0.0, dt, w, ix, fp, ddq0))
     stop_on_barrier = stop_on_violation and controller.constrained
 
     def stage(s: int, t: float, ddq: np.ndarray) -> tuple[int, np.ndarray]:

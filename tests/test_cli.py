@@ -276,3 +276,66 @@ def test_sigint_leaves_a_loadable_result(tmp_path: Path) -> None:
     assert r.status == "interrupted" and 0 < r.t_end < 200 and np.all(np.isfinite(r.q))
     assert stopped_in < 10.0  # saving included; the loop itself stops at once
     assert not list(out.glob("*.tmp"))
+
+
+def _one_line_error(err: str, *needles: str) -> None:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("nlinkbln: error:"), err
+    for s in needles:
+        assert s in lines[0], err
+
+
+def test_output_paths_are_checked_before_running(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 9.5: each of these was a traceback with exit 1."""
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    code, _, err = run(capsys, "simulate", "--duration", "0.01", "--out", str(afile), "--quiet")
+    assert code == 2
+    _one_line_error(err, "is an existing file")
+    code, _, err = run(capsys, "simulate", "--duration", "0.01", "--out", str(afile / "sub"), "--quiet")
+    assert code == 2
+    _one_line_error(err, "which is a file")
+    code, _, err = run(capsys, "reproduce", "--duration", "0.01", "--out", str(afile), "--quiet")
+    assert code == 2
+    _one_line_error(err, "is an existing file")
+    run_dir = tmp_path / "run"
+    assert run(capsys, "simulate", "--duration", "0.01", "--out", str(run_dir), "--quiet", "--no-plots")[0] == 0
+    code, _, err = run(capsys, "record", str(run_dir / "result.npz"), "--out", str(tmp_path))
+    assert code == 2
+    _one_line_error(err, "is a directory")
+    empty = tmp_path / "empty.npz"
+    empty.write_bytes(b"")
+    code, _, err = run(capsys, "record", str(empty), "--out", str(tmp_path / "m.html"))
+    assert code == 2
+    _one_line_error(err, "not a readable nlinkbln result")
+    code, _, err = run(capsys, "simulate", "--robot", str(tmp_path), "--out", str(run_dir), "--quiet")
+    assert code == 2
+    _one_line_error(err, "is a directory")
+
+
+def test_notes_describe_the_values_used(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 9.9: an edited TOML is described by its own numbers, in the output and in the result."""
+    code, out, _ = run(capsys, "simulate", "--robot", "ur5", "--print-config")
+    assert code == 0
+    exp = nb.Experiment.from_toml(out)
+    edited = exp.with_bound(0.07).with_gains(k1=3.0, k2=4.0)
+    cfg = tmp_path / "exp.toml"
+    cfg.write_text(edited.to_toml())
+    code, _, err = run(capsys, "simulate", "--config", str(cfg), "--duration", "0.01", "--out", str(tmp_path / "r"))
+    assert code == 0, err
+    assert "b = 0.07; k1 = 3, K2 = 4" in err and "b = 0.05" not in err and "k1 = K2 = 5" not in err
+    r = nb.SimulationResult.load(tmp_path / "r" / "result.npz")
+    assert r.config["settings"] == edited.describe() and "b = 0.07" in r.config["settings"]
+
+
+def test_summary_records_gains_bound_integrator(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 9.14: a table of runs can be made from summary.json alone."""
+    code, _, err = run(
+        capsys, "simulate", "--k1", "6", "--k2", "7,8", "--bound", "0.004,0.006", "--duration", "0.01",
+        "--out", str(tmp_path), "--quiet", "--no-plots",
+    )  # fmt: skip
+    assert code == 0, err
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["controller"] == "StateFeedback" and s["label"] == "state-feedback"
+    assert s["k1"] == [6.0, 6.0] and s["K2"] == [7.0, 8.0] and s["bound"] == [0.004, 0.006]
+    assert s["integrator"] in ("rk4", "adaptive") and s["dt"] == 1e-4

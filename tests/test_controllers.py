@@ -220,3 +220,54 @@ def test_unconstrained_is_the_same_class_with_quadratic() -> None:
     assert type(u) is type(c) and isinstance(u.barrier, nb.Quadratic)
     assert dataclasses.replace(u, barrier=c.barrier) == c
     assert u.name == "output-feedback (unconstrained)"
+
+
+def test_model_based_does_not_know_the_noise(paper_robot: nb.RobotModel) -> None:
+    """Issue 9.2: only the deterministic f_dis is fed forward; the noise sample reaches e1."""
+    runs = {}
+    for std in (0.0, 2.0):
+        plant = nb.Plant(paper_robot, disturbance=dataclasses.replace(nb.Disturbance.paper(), noise_std=std, seed=3))
+        runs[std] = nb.simulate(plant, nb.ModelBased(), duration=0.3)
+    diff = np.abs(runs[2.0].e1 - runs[0.0].e1).max()
+    assert diff > 1e-6  # 9e-17 when the controller cancelled the noise it cannot know
+    # and the feed-forward is exactly the deterministic part: evaluate() at one state
+    plant = nb.Plant(paper_robot, disturbance=dataclasses.replace(nb.Disturbance.paper(), noise_std=2.0, seed=3))
+    quiet = nb.Plant(paper_robot, disturbance=nb.Disturbance.paper())
+    qd = nb.Sinusoid.paper()(0.7, 2)[0]
+    args = dict(t=0.7, q=qd + [0.001, -0.002], dq=[0.1, 0.2])
+    a = nb.evaluate(plant, nb.ModelBased(), **args)
+    b = nb.evaluate(quiet, nb.ModelBased(), **args)
+    np.testing.assert_allclose(a["tau"], b["tau"], rtol=1e-14)
+    assert np.abs(a["fdis"] - b["fdis"]).max() > 0.01
+
+
+def test_output_feedback_starts_from_q_only(paper_robot: nb.RobotModel) -> None:
+    """Issue 9.3: pi_2(0) = 0 whatever dq0 is, unless an estimate is given explicitly."""
+    of = nb.OutputFeedback()
+    z = of.initial_state(2, np.array([0.1, 0.2]), np.array([3.0, -4.0]))
+    pi = z[of.observer_block(2)].reshape(2, 2)
+    np.testing.assert_array_equal(pi, [[0.1, 0.0], [0.2, 0.0]])
+    given = nb.OutputFeedback(observer=nb.HighGainObserver(dq0_estimate=[1.0, 2.0]))
+    z = given.initial_state(2, np.zeros(2), np.array([3.0, -4.0]))
+    np.testing.assert_allclose(z[given.observer_block(2)].reshape(2, 2)[:, 1], [0.0005, 0.001], rtol=1e-15)
+    with pytest.raises(nb.ConfigurationError, match="dq0_estimate"):
+        nb.HighGainObserver(dq0_estimate=[float("nan")])
+
+
+def test_model_based_compensates_the_damping(prismatic_urdf) -> None:  # noqa: ANN001
+    """Issue 9.8: with no deadzone, tau(damped plant) - tau(undamped) = d * dq exactly."""
+    robot = nb.load_robot(prismatic_urdf)
+    assert np.any(robot.damping > 0)
+    ref = nb.Sinusoid(amplitude=0.05)
+    args = dict(t=0.3, q=[0.01, -0.01, 0.02], dq=[0.3, -0.2, 0.5])
+    outs = [
+        nb.evaluate(
+            nb.Plant(robot, deadzone=nb.NoDeadzone(), disturbance=nb.Disturbance.none(), damping=d),
+            nb.ModelBased(barrier=nb.LogBarrier(0.1)),
+            ref,
+            **args,
+        )
+        for d in (True, False)
+    ]
+    np.testing.assert_allclose(outs[0]["tau"] - outs[1]["tau"], robot.damping * np.array(args["dq"]), atol=1e-12)
+    np.testing.assert_allclose(outs[0]["ddq"], outs[1]["ddq"], atol=1e-10)  # the plant sees the same motion

@@ -92,3 +92,15 @@ def test_bad_breakpoints(kw: dict, msg: str) -> None:
 def test_bad_slope() -> None:
     with pytest.raises(nb.ConfigurationError, match="m_r must be > 0"):
         nb.LinearDeadzone(m_r=0.0)
+
+
+def test_inverse_with_an_empty_hump_table_stays_in_bounds() -> None:
+    """Issue 9.11: b_r beyond the hump table's range leaves it empty; the inverse returns b_r."""
+    from nlinkbln import _kernels as K
+    from nlinkbln.deadzone import TAU_TABLE_MAX
+
+    br = TAU_TABLE_MAX + 10.0
+    empty = np.zeros((0, 3))
+    assert K.hump_table(br, TAU_TABLE_MAX).shape == (0, 3)
+    assert K.dz_inverse(K.DZ_PAPER, br, -4.5, 1.0, 1.0, empty, 5.0) == br
+    assert K.dz_inverse(K.DZ_PAPER, br, -4.5, 1.0, 1.0, empty, -8.0) == pytest.approx(-6.5)

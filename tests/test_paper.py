@@ -128,3 +128,15 @@ def test_bad_reproduce_arguments(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["reproduce", "--duration", "-1", "--out", "/tmp/x"]) == 2
     assert "duration must be a number > 0" in capsys.readouterr().err
     assert main(["reproduce", "--jobs", "0", "--out", "/tmp/x"]) == 2
+
+
+def test_cache_key_follows_the_code(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 9.4: a change of the package's source invalidates reused runs."""
+    from nlinkbln import paper
+
+    case = paper.CASES[0]
+    monkeypatch.setattr(paper, "source_hash", lambda: "aaaa")
+    a = paper._case_key(case, 20.0, 1e-4)
+    assert paper._case_key(case, 20.0, 1e-4) == a
+    monkeypatch.setattr(paper, "source_hash", lambda: "bbbb")
+    assert paper._case_key(case, 20.0, 1e-4) != a

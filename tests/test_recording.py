@@ -8,7 +8,9 @@ import re
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -35,16 +37,34 @@ def _commands(html: str) -> list[dict]:
 
 
 def _meshcat_processes() -> list[str]:
-    out = []
+    """meshcat servers that this test process started (its descendants), live ones only.
+
+    Other processes on the machine, an unrelated meshcat server among them, are not looked at.
+    """
+    parents: dict[int, int] = {}
+    cmds: dict[int, str] = {}
     for p in Path("/proc").iterdir():
         if p.name.isdigit():
             try:
-                cmd = (p / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+                stat = (p / "stat").read_text()
+                cmds[int(p.name)] = (p / "cmdline").read_bytes().replace(b"\0", b" ").decode()
             except OSError:
                 continue
-            if "meshcat.servers.zmqserver" in cmd:
-                out.append(cmd)
-    return out
+            fields = stat[stat.rindex(")") + 2 :].split()
+            if fields[0] != "Z":  # a reaped-soon zombie holds no server
+                parents[int(p.name)] = int(fields[1])
+    me = os.getpid()
+
+    def ours(pid: int) -> bool:
+        for _ in range(64):
+            pid = parents.get(pid, 0)
+            if pid == me:
+                return True
+            if pid <= 1:
+                return False
+        return False
+
+    return [cmds[pid] for pid in parents if "meshcat.servers.zmqserver" in cmds.get(pid, "") and ours(pid)]
 
 
 @pytest.fixture(scope="module")
@@ -202,3 +222,28 @@ def test_simulate_record_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     cmds = _commands((tmp_path / "motion.html").read_text())
     assert sum(c["type"] == "set_animation" for c in cmds) == 1
     assert _meshcat_processes() == []
+
+
+def test_an_unrelated_meshcat_server_is_not_counted(tmp_path: Path) -> None:
+    """Issue 9.13: a server this test did not start (reparented away from it) is not ours."""
+    from nlinkbln.recording import _free_port
+
+    url = f"tcp://127.0.0.1:{_free_port()}"
+    pidfile = tmp_path / "pid"
+    # the shell starts the server in the background and exits: the server is nobody's child here
+    subprocess.run(
+        ["sh", "-c", f'setsid "{sys.executable}" -m meshcat.servers.zmqserver --zmq-url {url} '
+         f'>/dev/null 2>&1 </dev/null & echo $! > "{pidfile}"'],
+        check=True,
+    )  # fmt: skip
+    pid = int(pidfile.read_text())
+    try:
+        deadline = time.monotonic() + 10
+        while not Path(f"/proc/{pid}/cmdline").read_bytes() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert b"meshcat" in Path(f"/proc/{pid}/cmdline").read_bytes()
+        assert _meshcat_processes() == []
+        with meshcat_server():
+            assert len(_meshcat_processes()) == 1
+    finally:
+        os.kill(pid, signal.SIGKILL)

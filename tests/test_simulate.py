@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -183,3 +185,36 @@ def test_a_saved_result_reruns_exactly(plant: nb.Plant, tmp_path: Path) -> None:
     )
     with pytest.raises(nb.ConfigurationError, match="Python function"):
         nb.Experiment.from_result(f)
+
+
+def test_result_file_mode_follows_the_umask(plant: nb.Plant, tmp_path: Path) -> None:
+    """Issue 9.6: result.npz gets 0666 & ~umask (mkstemp alone gives 0600)."""
+    r = nb.simulate(plant, nb.StateFeedback(), duration=0.01)
+    old = os.umask(0o027)
+    try:
+        path = r.save(tmp_path / "a.npz")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o640
+    old = os.umask(0o022)
+    try:
+        path = r.save(tmp_path / "b.npz")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_entry_point_checks_layouts_once() -> None:
+    """Issue 9.12: the raw entry point is only handed C-contiguous float64/int64 arrays."""
+    from nlinkbln import _kernels as K
+    from nlinkbln.simulate import _entry_point
+
+    n = 2
+    w, ix, fp = np.zeros(10), np.zeros(3, dtype=np.int64), np.zeros(4)
+    with pytest.raises(nb.ConfigurationError, match="argument 6 .* non-C layout"):
+        _entry_point(K.rbf_stage, (0, 0.0, 1e-4, w, ix, fp, np.zeros(2 * n)[::2]))
+    with pytest.raises(nb.ConfigurationError, match="argument 4 .* int32"):
+        _entry_point(K.rbf_stage, (0, 0.0, 1e-4, w, ix.astype(np.int32), fp, np.zeros(n)))
+    with pytest.raises(nb.ConfigurationError, match="argument 6 .* list"):
+        _entry_point(K.rbf_stage, (0, 0.0, 1e-4, w, ix, fp, [0.0, 0.0]))

@@ -25,7 +25,9 @@ class ModelBased(Controller):
 
     The law knows the deadzone, so instead of adding Delta tau (which depends on tau) it
     commands tau = D^-1(u), the smallest-magnitude input that makes D(tau) = u; then
-    D(tau) - Delta tau terms cancel exactly (READING.md).
+    D(tau) - Delta tau terms cancel exactly (READING.md). It knows the plant's viscous
+    damping too (the URDF's ``<dynamics damping>``, applied by the plant as -d q') and adds
+    d q' to u; the paper arm has none.
 
     Attributes:
         k1: Gains k_i of alpha, eq. (17), > 0.

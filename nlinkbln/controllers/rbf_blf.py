@@ -215,8 +215,7 @@ class OutputFeedback(StateFeedback):
 
     def initial_state(self, n: int, q0: np.ndarray, dq0: np.ndarray) -> np.ndarray:  # noqa: D102
         z = np.zeros(self.state_size(n))
-        pi0 = self.observer.initial_state(q0)
-        pi0[:, 1] = self.observer.eps * np.asarray(dq0, dtype=float)
+        pi0 = self.observer.initial_state(q0)  # q is measured, q' is not: dq0 is not used
         z[self.observer_block(n)] = pi0.ravel()
         return z
 

@@ -1,0 +1,43 @@
+"""Where numba caches the kernels when the package folder is read-only (issue 9.7)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from nlinkbln._numba_cache import choose_cache_dir, user_cache_dir
+
+
+def test_read_only_package_caches_in_the_user_folder(tmp_path: Path) -> None:
+    env = {"XDG_CACHE_HOME": str(tmp_path / "xdg")}
+    assert choose_cache_dir(env, tmp_path, writable=lambda p: False) == str(tmp_path / "xdg" / "nlinkbln" / "numba")
+    assert env["NUMBA_CACHE_DIR"] == str(tmp_path / "xdg" / "nlinkbln" / "numba")
+
+
+def test_writable_package_or_a_set_variable_is_left_alone(tmp_path: Path) -> None:
+    env: dict[str, str] = {}
+    assert choose_cache_dir(env, tmp_path, writable=lambda p: True) is None
+    assert "NUMBA_CACHE_DIR" not in env
+    env = {"NUMBA_CACHE_DIR": "/somewhere"}
+    assert choose_cache_dir(env, tmp_path, writable=lambda p: False) is None
+    assert env["NUMBA_CACHE_DIR"] == "/somewhere"
+
+
+def test_user_cache_dir_defaults_to_home(tmp_path: Path) -> None:
+    assert user_cache_dir({}) == Path(os.path.expanduser("~")) / ".cache" / "nlinkbln"
+
+
+def test_the_package_sets_it_before_numba_reads_it(tmp_path: Path) -> None:
+    """In a fresh interpreter whose package folder counts as read-only, numba's config points at the user cache."""
+    code = (
+        "import os; os.access = lambda p, m: False\n"
+        "import nlinkbln, numba.core.config as c\n"
+        "print(os.environ['NUMBA_CACHE_DIR']); print(c.CACHE_DIR)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    want = str(tmp_path / "nlinkbln" / "numba")
+    assert out.split() == [want, want]
