@@ -42,7 +42,8 @@ from numba import njit
     I_MODE,
     I_FFDIS,
     I_TAUF,
-) = range(21)
+    I_INTEG,
+) = range(22)
 # offsets into fp
 (
     F_K1,
@@ -74,11 +75,11 @@ from numba import njit
     F_DAMP,
     F_HUMP,
     F_TAUF,
-) = range(21, 50)
+) = range(22, 51)
 # offsets into w
-W_Y0, W_YS, W_K, W_QP, W_U, W_TAUH, W_AUX, W_REF, W_S, W_X, W_T = range(50, 61)
-I_QMAP = 61  # 2n ints from here: idx_q of each joint, then 1 if continuous
-IX_SIZE = 61
+W_Y0, W_YS, W_K, W_QP, W_U, W_TAUH, W_AUX, W_REF, W_S, W_X, W_T = range(51, 62)
+I_QMAP = 62  # 2n ints from here: idx_q of each joint, then 1 if continuous
+IX_SIZE = 62
 
 # AUX rows (each n long): what a record holds besides the state
 A_TAU, A_DTAU, A_E1, A_E2, A_QD, A_DQD, A_X2, A_FDIS, A_BAR = range(9)
@@ -94,7 +95,27 @@ DZ_NONE, DZ_LINEAR, DZ_PAPER = 0, 1, 2
 # reference kinds
 REF_SINE, REF_QUINTIC, REF_EXTERNAL = 0, 1, 2
 
+# integrators (I_INTEG)
+INTEG_RK4, INTEG_DOPRI5 = 0, 1
 RK_A = (0.0, 0.5, 0.5, 1.0)
+#: The stage code "complete the previous RK4 step, then stage 0" (saves a call per step).
+RK4_FINISH = 7
+#: Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, Table 5.2): nodes c, the
+#: lower triangle of A row by row (row s has s entries, from offset s (s - 1) / 2), and
+#: E = b - b_hat, the error estimate's weights. Row 6 of A is b, so stage 6 is evaluated at
+#: the step's new state (first same as last: it is the next step's stage 0).
+DP_C = (0.0, 0.2, 0.3, 0.8, 8.0 / 9.0, 1.0, 1.0)
+DP_A = (
+    0.2,
+    3.0 / 40.0, 9.0 / 40.0,
+    44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0,
+    19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0,
+    9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0,
+    35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0,
+)  # fmt: skip
+DP_E = (
+    71.0 / 57600.0, 0.0, -71.0 / 16695.0, 71.0 / 1920.0, -17253.0 / 339200.0, 22.0 / 525.0, -1.0 / 40.0,
+)  # fmt: skip
 
 # status flags returned by the kernels
 OK, OUTSIDE_BARRIER, NONFINITE = 0, 1, 2
@@ -223,12 +244,16 @@ def disturbance_known(fp, ix, t, i, n):
 
 
 @njit(cache=True, inline="always")
-def disturbance(fp, ix, t, i, n):
-    """f_dis_i(t) = A (1 - exp(-r t)) sin(w t) + held Gaussian noise sample."""
+def disturbance(fp, ix, t, tn, i, n):
+    """f_dis_i(t) = A (1 - exp(-r t)) sin(w t) + the Gaussian noise sample held at time tn.
+
+    The simulator passes the midpoint of the integration step as tn, so every stage of a step
+    that ends on a hold boundary reads the interval's own sample.
+    """
     f = disturbance_known(fp, ix, t, i, n)
     rows = ix[I_NNOISE]
     if rows > 0:
-        k = int(t / fp[ix[F_NOISEDT]])
+        k = int(tn / fp[ix[F_NOISEDT]])
         if k >= rows:
             k = rows - 1
         f += fp[ix[F_NOISE] + k * n + i]
@@ -281,8 +306,20 @@ def reference(fp, ix, w, t, oqd, odqd, oddqd):
 
 # ---- RK4 bookkeeping ---------------------------------------------------------------------
 @njit(cache=True, inline="always")
+def stage_c(ix, s):
+    """The node c_s of stage s: the stage's time is t + c_s h."""
+    if ix[I_INTEG] == INTEG_DOPRI5:
+        return DP_C[s]
+    return RK_A[s]
+
+
+@njit(cache=True, inline="always")
 def stage_state(s, dt, w, ix, ddq_prev):
-    """Store the previous stage's q'' and form stage s's state and Pinocchio configuration."""
+    """Store the previous stage's q'' and form stage s's state and Pinocchio configuration.
+
+    RK4 (stages 0-3): y_s = y0 + c_s h k_(s-1). Dormand-Prince (stages 0-6):
+    y_s = y0 + h sum_m a_sm k_m. ``dt`` is the step h.
+    """
     n = ix[I_N]
     ny = 2 * n + ix[I_NZ]
     y0, ys, k = ix[W_Y0], ix[W_YS], ix[W_K]
@@ -293,9 +330,17 @@ def stage_state(s, dt, w, ix, ddq_prev):
         kp = k + (s - 1) * ny
         for i in range(n):
             w[kp + n + i] = ddq_prev[i]
-        a = RK_A[s] * dt
-        for j in range(ny):
-            w[ys + j] = w[y0 + j] + a * w[kp + j]
+        if ix[I_INTEG] == INTEG_DOPRI5:
+            o = s * (s - 1) // 2
+            for j in range(ny):
+                acc = 0.0
+                for m in range(s):
+                    acc += DP_A[o + m] * w[k + m * ny + j]
+                w[ys + j] = w[y0 + j] + dt * acc
+        else:
+            a = RK_A[s] * dt
+            for j in range(ny):
+                w[ys + j] = w[y0 + j] + a * w[kp + j]
     qp = ix[W_QP]
     for i in range(n):
         iq = ix[I_QMAP + i]
@@ -337,10 +382,66 @@ def rk4_finish(dt, w, ix, ddq_last):
 
 @njit(cache=True, inline="always")
 def _finish_then(s, dt, w, ix, ddq_prev):
-    """s == 4: complete the previous step with its last q'' and start the next at stage 0."""
-    if s == 4:
+    """s == RK4_FINISH: complete the previous RK4 step with its last q'' and start the next at stage 0."""
+    if s == RK4_FINISH:
         return rk4_finish(dt, w, ix, ddq_prev), 0
     return OK, s
+
+
+@njit(cache=True)
+def dp_error(h, w, ix, ddq_last, rtol, atol):
+    """Store stage 6's q'' and return (err, j): the Dormand-Prince error estimate's max norm.
+
+    err = max_j |h sum_m E_m k_mj| / (atol + rtol max(|y0_j|, |y5_j|)), where y5 is the
+    candidate new state (stage 6's), and j is the component that attains it. err <= 1
+    accepts the step.
+    """
+    n = ix[I_N]
+    ny = 2 * n + ix[I_NZ]
+    y0, ys, k = ix[W_Y0], ix[W_YS], ix[W_K]
+    k6 = k + 6 * ny
+    for i in range(n):
+        w[k6 + n + i] = ddq_last[i]
+    err = 0.0
+    jmax = 0
+    for j in range(ny):
+        acc = 0.0
+        for m in range(7):
+            acc += DP_E[m] * w[k + m * ny + j]
+        sc = atol + rtol * max(abs(w[y0 + j]), abs(w[ys + j]))
+        e = abs(h * acc) / sc
+        if not (e <= err):  # NaN counts as the largest
+            err = e
+            jmax = j
+            if not math.isfinite(e):
+                return math.inf, j
+    return err, jmax
+
+
+@njit(cache=True)
+def dp_accept(w, ix):
+    """Take the step: y0 = y5 (stage 6's state), k0 = k6 (first same as last), hold the torque
+    of the step's start, and keep stage 6's outputs as the record of the new state."""
+    n = ix[I_N]
+    ny = 2 * n + ix[I_NZ]
+    y0, ys, k = ix[W_Y0], ix[W_YS], ix[W_K]
+    k6 = k + 6 * ny
+    bad = False
+    for j in range(ny):
+        v = w[ys + j]
+        w[y0 + j] = v
+        w[k + j] = w[k6 + j]
+        if not math.isfinite(v):
+            bad = True
+    for i in range(n):
+        if not (abs(w[y0 + i]) < DIVERGENCE_Q and abs(w[y0 + n + i]) < DIVERGENCE_DQ):
+            bad = True
+    th, aux, o = ix[W_TAUH], ix[W_AUX], ix[W_T]
+    for i in range(n):
+        w[th + i] = w[aux + A_TAU * n + i]
+    for j in range(N_AUX * n):
+        w[aux + j] = w[o + j]
+    return NONFINITE if bad else OK
 
 
 # ---- shared controller pieces -------------------------------------------------------------
@@ -382,7 +483,7 @@ def _errors(fp, ix, w, t, oq, ox2):
 
 
 @njit(cache=True, inline="always")
-def _plant_input(fp, ix, w, t, odq, s):
+def _plant_input(fp, ix, w, t, tn, odq, s):
     """u = D(tau) - f_dis(t) - damping dq into w[W_U] (tau from its scratch row).
 
     At stage 0 the scratch rows are copied to AUX, the values a record keeps.
@@ -394,7 +495,7 @@ def _plant_input(fp, ix, w, t, odq, s):
     flag = OK
     for i in range(n):
         d = dz_eval(kind, fp[dz + i], fp[dz + n + i], fp[dz + 2 * n + i], fp[dz + 3 * n + i], w[otau + i])
-        f = disturbance(fp, ix, t, i, n)
+        f = disturbance(fp, ix, t, tn, i, n)
         w[odt + i] = d
         w[ofd + i] = f
         v = d - f - fp[damp + i] * w[odq + i]
@@ -485,7 +586,8 @@ def _network(fp, ix, w, which, ow, odw, perjoint):
 def rbf_stage(s, t, dt, w, ix, fp, ddq_prev):
     """One RK4 stage of plant + state- or output-feedback RBF controller.
 
-    ``s`` is 0-3, or 4 for "finish the previous step with ``ddq_prev``, then stage 0 at t".
+    ``s`` is the stage (RK4: 0-3, Dormand-Prince: 0-6), or RK4_FINISH for "finish the previous RK4
+    step with ``ddq_prev``, then stage 0 at t".
     Fills the stage slope (except q'', which Pinocchio's ABA supplies next) and w[W_U], the
     generalized force for ABA. Returns a status flag.
     """
@@ -497,7 +599,7 @@ def rbf_stage(s, t, dt, w, ix, fp, ddq_prev):
     odq = oq + n
     oz = oq + 2 * n
     ozd = ix[W_K] + s * ny + 2 * n
-    ts = t + RK_A[s] * dt
+    ts = t + stage_c(ix, s) * dt
     N1, N2 = ix[I_N1], ix[I_N2]
     outfb = ix[I_OUTFB]
     r = ix[I_OBSR]
@@ -563,7 +665,7 @@ def rbf_stage(s, t, dt, w, ix, fp, ddq_prev):
         for i in range(n):
             w[ozd + fo + i] = (w[otau + i] - w[oz + fo + i]) * inv_tf
 
-    flag |= _plant_input(fp, ix, w, ts, odq, s)
+    flag |= _plant_input(fp, ix, w, ts, t + 0.5 * dt, odq, s)
     return flag
 
 
@@ -572,7 +674,7 @@ def rbf_stage(s, t, dt, w, ix, fp, ddq_prev):
 def model_prepare(s, t, dt, w, ix, fp, ddq_prev):
     """Stage state, errors and alpha' (in its scratch row) before Pinocchio's model terms.
 
-    ``s`` as for :func:`rbf_stage` (4: finish the previous step first). Returns a flag.
+    ``s`` as for :func:`rbf_stage` (RK4_FINISH: finish the previous step first). Returns a flag.
     """
     flag, s = _finish_then(s, dt, w, ix, ddq_prev)
     stage_state(s, dt, w, ix, ddq_prev)
@@ -581,7 +683,7 @@ def model_prepare(s, t, dt, w, ix, fp, ddq_prev):
     ox2 = _row(ix, A_X2)
     for i in range(n):
         w[ox2 + i] = w[oq + n + i]
-    flag |= _errors(fp, ix, w, t + RK_A[s] * dt, oq, oq + n)
+    flag |= _errors(fp, ix, w, t + stage_c(ix, s) * dt, oq, oq + n)
     return flag
 
 
@@ -595,7 +697,7 @@ def model_stage(s, t, dt, w, ix, fp, R, C):
     """
     n = ix[I_N]
     odq = ix[W_YS] + n
-    ts = t + RK_A[s] * dt
+    ts = t + stage_c(ix, s) * dt
     oe1, oe2, obar = _row(ix, A_E1), _row(ix, A_E2), _row(ix, A_BAR)
     odqd, otau = _row(ix, A_DQD), _row(ix, A_TAU)
     k1, k2 = ix[F_K1], ix[F_K2]
@@ -623,7 +725,7 @@ def model_stage(s, t, dt, w, ix, fp, R, C):
             w[otau + i] = dz_inverse(
                 kind, fp[dz + i], fp[dz + n + i], fp[dz + 2 * n + i], fp[dz + 3 * n + i], humps, acc
             )
-    return _plant_input(fp, ix, w, ts, odq, s)
+    return _plant_input(fp, ix, w, ts, t + 0.5 * dt, odq, s)
 
 
 # ---- array helpers for the public classes ---------------------------------------------------

@@ -33,7 +33,7 @@ class Program:
         sizes = [
             (K.W_Y0, ny),
             (K.W_YS, ny),
-            (K.W_K, 4 * ny),
+            (K.W_K, 7 * ny),  # slopes: 4 for RK4, 7 for Dormand-Prince
             (K.W_QP, self.nq),
             (K.W_U, n),
             (K.W_TAUH, n),

@@ -1,7 +1,8 @@
 """The ``nlinkbln`` command line: simulate, reproduce, record, robots, info, bench.
 
-Every error nlinkbln expects (bad input, missing files) is one line on stderr and exit code
-2; ``--debug`` shows the traceback instead.
+Exit codes: 0 completed; 2 bad input (one line on stderr; ``--debug`` shows the traceback);
+3 a run ended early (constraint_violated, diverged, step_too_small or step_failed), with
+the status and the reason on one line; 130 interrupted (Ctrl-C; what was computed is saved).
 """
 
 from __future__ import annotations
@@ -17,8 +18,16 @@ from typing import Any
 
 from ._checks import output_dir
 from .exceptions import ConfigurationError, NlinkblnError
+from .result import EARLY_END
 
 EXIT_ERROR = 2
+EXIT_EARLY = 3
+EXIT_INTERRUPTED = 130
+_EXIT_CODES = """exit codes:
+  0    completed
+  2    bad input (one line on stderr)
+  3    the run ended early: constraint_violated, diverged, step_too_small or step_failed
+  130  interrupted (Ctrl-C); the result computed so far is saved"""
 
 _EXAMPLES = {
     "simulate": """examples:
@@ -65,6 +74,8 @@ def _parser() -> argparse.ArgumentParser:
         prog="nlinkbln",
         description="Adaptive NN control of n-link manipulators with input deadzone and a barrier-Lyapunov "
         "constraint on the tracking error (He, David, Yin, Sun, IEEE TSMC 2016).",
+        epilog=_EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--version", action="version", version=f"nlinkbln {__version__}")
     p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
@@ -75,7 +86,7 @@ def _parser() -> argparse.ArgumentParser:
             name,
             help=help_,
             description=help_,
-            epilog=_EXAMPLES[name],
+            epilog=_EXAMPLES[name] + ("\n\n" + _EXIT_CODES if name == "simulate" else ""),
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
@@ -95,7 +106,14 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--deadzone", choices=["paper", "linear", "none"], help="input deadzone")
     s.add_argument("--disturbance", choices=["paper", "none"], help="external disturbance")
     s.add_argument("--duration", type=float, metavar="T", help="simulated time [s]")
-    s.add_argument("--dt", type=float, help="RK4 step [s] (default 1e-4)")
+    s.add_argument(
+        "--integrator",
+        choices=["adaptive", "rk4"],
+        help="error-controlled Dormand-Prince 5(4) (default for URDFs) or fixed-step RK4 (paper-2dof's default)",
+    )
+    s.add_argument("--dt", type=float, help="RK4 step, or the adaptive integrator's first step [s] (default 1e-4)")
+    s.add_argument("--rtol", type=float, help="relative tolerance of the adaptive integrator (default 1e-6)")
+    s.add_argument("--atol", type=float, help="absolute tolerance of the adaptive integrator (default 1e-8)")
     s.add_argument("--q0", type=_per_joint_list, metavar="Q1,Q2,...", help="initial joint positions")
     s.add_argument("--lock", action="append", default=None, metavar="JOINT", help="freeze a joint (repeatable)")
     s.add_argument("--config", type=Path, metavar="FILE", help="experiment TOML; the flags above override it")
@@ -154,7 +172,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if debug:
             raise
         print("nlinkbln: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except BrokenPipeError:
         return 0
 
@@ -200,7 +218,7 @@ def _experiment(args: argparse.Namespace) -> Any:
         exp = dataclasses.replace(
             exp, disturbance=Disturbance.paper() if args.disturbance == "paper" else Disturbance.none()
         )
-    for name in ("duration", "dt", "q0"):
+    for name in ("duration", "integrator", "dt", "rtol", "atol", "q0"):
         if getattr(args, name) is not None:
             exp = dataclasses.replace(exp, **{name: getattr(args, name)})
     return exp
@@ -255,9 +273,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         f"{', '.join(f'{v:g}' for v in summary['bound'])}); wrote {out}/",
         file=sys.stderr,
     )
-    if result.message:
-        print(f"nlinkbln: {result.message}", file=sys.stderr)
-    return 0 if result.status != "interrupted" else 130
+    if result.status == "interrupted":
+        return EXIT_INTERRUPTED
+    if result.status in EARLY_END:
+        print(f"nlinkbln: {result.status}: {result.message}", file=sys.stderr)
+        return EXIT_EARLY
+    return 0
 
 
 def _bar(total: float, disabled: bool) -> Any:

@@ -26,6 +26,7 @@ from .exceptions import ConfigurationError
 from .plant import Plant
 from .rbf import RBFNetwork
 from .robot import RobotModel, load_robot
+from .simulate import DEFAULT_ATOL, DEFAULT_RTOL, INTEGRATORS
 from .trajectory import Reference, Sinusoid
 
 __all__ = ["Experiment", "generic_defaults"]
@@ -34,7 +35,10 @@ _TOP_KEYS = (
     "robot",
     "locked_joints",
     "duration",
+    "integrator",
     "dt",
+    "rtol",
+    "atol",
     "q0",
     "dq0",
     "record_every",
@@ -58,7 +62,10 @@ class Experiment:
         deadzone, disturbance, damping: The plant (see :class:`~nlinkbln.plant.Plant`).
         reference: The desired trajectory.
         duration: Simulated time [s].
-        dt: RK4 step [s].
+        integrator: ``"adaptive"`` (error-controlled Dormand-Prince 5(4), the default) or
+            ``"rk4"`` (fixed step dt); see :func:`~nlinkbln.simulate.simulate`.
+        dt: RK4's step, or the adaptive integrator's first step [s].
+        rtol, atol: The adaptive integrator's tolerances.
         q0, dq0: Initial state (None: on the reference, at rest).
         record_every: Keep every k-th step (None: every 1 ms).
         notes: Where the settings came from (free text, printed with the run). The values
@@ -74,7 +81,10 @@ class Experiment:
     damping: Any = True
     reference: Reference = field(default_factory=Sinusoid.paper)
     duration: float = 20.0
+    integrator: str = "adaptive"
     dt: float = 1e-4
+    rtol: float = DEFAULT_RTOL
+    atol: float = DEFAULT_ATOL
     q0: Any = None
     dq0: Any = None
     record_every: int | None = None
@@ -83,6 +93,10 @@ class Experiment:
     def __post_init__(self) -> None:
         self.duration = positive_scalar("duration", self.duration)
         self.dt = positive_scalar("dt", self.dt)
+        self.rtol = positive_scalar("rtol", self.rtol)
+        self.atol = positive_scalar("atol", self.atol)
+        if self.integrator not in INTEGRATORS:
+            raise ConfigurationError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
         if not isinstance(self.controller, Controller):
             raise ConfigurationError(f"controller must be a controller table with a type, got {self.controller!r}")
         if not isinstance(self.deadzone, Deadzone):
@@ -101,8 +115,15 @@ class Experiment:
         if controller not in CONTROLLERS:
             raise ConfigurationError(f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}")
         if spec == "paper-2dof" and not locked_joints:
+            from .paper import INTEGRATOR
+
             ctrl = _paper_controller(controller)
-            return cls(robot=spec, controller=ctrl, notes="paper-2dof: the paper's Section IV settings")
+            return cls(
+                robot=spec,
+                controller=ctrl,
+                integrator=INTEGRATOR,
+                notes="paper-2dof: the paper's Section IV settings, integrated as the reproduction is (RK4, dt = 1e-4)",
+            )
         robot = load_robot(spec, locked_joints=locked_joints)
         return generic_defaults(robot, controller=controller)
 
@@ -155,6 +176,7 @@ class Experiment:
             q0=self.q0,
             dq0=self.dq0,
             record_every=self.record_every,
+            integrator=self.integrator,
         )
         return plant, self.controller, self.reference
 
@@ -168,7 +190,10 @@ class Experiment:
             ctrl,
             ref,
             duration=self.duration,
+            integrator=self.integrator,
             dt=self.dt,
+            rtol=self.rtol,
+            atol=self.atol,
             q0=self.q0,
             dq0=self.dq0,
             record_every=self.record_every,
@@ -252,9 +277,13 @@ class Experiment:
                 if not isinstance(v, dict) or "type" not in v:
                     raise ConfigurationError(f"{where}.{k}: expected a table with a 'type' key, got {v!r}")
             kw[k] = from_plain(v, where=f"{where}.{k}") if isinstance(v, dict) else v
-        for k in ("duration", "dt"):
+        for k in ("duration", "dt", "rtol", "atol"):
             if k in kw and (isinstance(kw[k], bool) or not isinstance(kw[k], (int, float))):
                 raise ConfigurationError(f"{where}.{k}: expected a number, got {kw[k]!r}")
+        if "integrator" in kw and kw["integrator"] not in INTEGRATORS:
+            raise ConfigurationError(
+                f"{where}.integrator: expected one of {', '.join(INTEGRATORS)}, got {kw['integrator']!r}"
+            )
         if "robot" in kw and not isinstance(kw["robot"], str):
             raise ConfigurationError(f"{where}.robot: expected a string, got {kw['robot']!r}")
         if "record_every" in kw and not isinstance(kw["record_every"], int):
@@ -287,7 +316,9 @@ class Experiment:
             damping=plant.get("damping", True),
             reference=from_plain(ref, where="result.config.reference"),
             duration=cfg["duration"],
+            integrator=cfg.get("integrator", "rk4"),
             dt=cfg["dt"],
+            **{k: cfg[k] for k in ("rtol", "atol") if k in cfg},
             q0=cfg.get("q0"),
             dq0=cfg.get("dq0"),
             record_every=cfg.get("record_every"),

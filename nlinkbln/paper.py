@@ -54,6 +54,9 @@ BOUND = 0.005
 GAINS = (5.0, 50.0)
 KINDS = ("model-based", "state-feedback", "output-feedback")
 DURATION = 20.0
+#: The reproduction integrates with fixed-step RK4 at DT: converged (a run at DT / 10 moves
+#: every case's max |e1| by less than 1 % of b; see REPORT.md) and the reference of the claims.
+INTEGRATOR = "rk4"
 DT = 1e-4
 _SHORT = {"model-based": "mb", "state-feedback": "sf", "output-feedback": "of"}
 
@@ -164,6 +167,7 @@ def _case_key(case: PaperCase, duration: float, dt: float) -> str:
         "controller": to_plain(paper_controller(case.controller, gain=case.gain, constrained=case.constrained)),
         "plant": paper_plant(disturbance=case.disturbance).config(),
         "duration": duration,
+        "integrator": INTEGRATOR,
         "dt": dt,
         "version": __version__,
         "source": source_hash(),
@@ -200,6 +204,7 @@ def run_case(
         paper_controller(case.controller, gain=case.gain, constrained=case.constrained),
         Sinusoid.paper(),
         duration=duration,
+        integrator=INTEGRATOR,
         dt=dt,
         progress=progress,
         metadata={"label": case.label, "case": case.id, "case_key": key},

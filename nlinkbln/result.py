@@ -17,9 +17,15 @@ import numpy as np
 from ._io import write_atomic
 from .exceptions import ResultFileError
 
-__all__ = ["STATUSES", "SimulationResult", "package_versions", "source_hash"]
+__all__ = ["EARLY_END", "STATUSES", "SimulationResult", "package_versions", "source_hash"]
 
-STATUSES = ("completed", "constraint_violated", "diverged", "interrupted")
+#: How a run can end: ``completed``; early (exit code 3 on the command line) with
+#: ``constraint_violated`` (an accepted state has |e1_i| >= b_i), ``diverged`` (non-finite or
+#: runaway state), ``step_too_small`` (the adaptive integrator needed a step below its floor),
+#: ``step_failed`` (an RK4 stage left the barrier's domain); or ``interrupted`` (Ctrl-C).
+STATUSES = ("completed", "constraint_violated", "diverged", "step_too_small", "step_failed", "interrupted")
+#: The statuses of a run that ended before its duration for a reason of its own.
+EARLY_END = ("constraint_violated", "diverged", "step_too_small", "step_failed")
 _FORMAT = "nlinkbln-result-1"
 _ARRAYS = ("t", "q", "dq", "qd", "dqd", "e1", "e2", "tau", "dtau", "fdis", "dq_hat", "weight_norms", "bound", "z_final")
 
@@ -65,7 +71,7 @@ class SimulationResult:
     networks' weights, named by ``weight_names``.
 
     Attributes:
-        status: ``"completed"``, ``"constraint_violated"``, ``"diverged"`` or ``"interrupted"``.
+        status: One of :data:`STATUSES`.
         t_end: Time the run stopped [s].
         message: Why it stopped early ("" when completed).
         config: The full configuration (robot, plant, controller, reference, dt, ...).
@@ -96,6 +102,7 @@ class SimulationResult:
     config: dict[str, Any] = field(default_factory=dict)
     wall_seconds: float = 0.0
     steps: int = 0
+    rejected_steps: int = 0
     versions: dict[str, str] = field(default_factory=dict)
 
     # ------------------------------------------------------------------ judging
@@ -172,6 +179,7 @@ class SimulationResult:
             "dt": self.config.get("dt"),
             "wall_seconds": self.wall_seconds,
             "steps": self.steps,
+            "rejected_steps": self.rejected_steps,
             "us_per_step": 1e6 * self.wall_seconds / self.steps if self.steps else None,
         }
 
@@ -197,6 +205,7 @@ class SimulationResult:
             "config": self.config,
             "wall_seconds": self.wall_seconds,
             "steps": self.steps,
+            "rejected_steps": self.rejected_steps,
             "versions": self.versions,
             "metrics": self.summary(),
         }

@@ -21,11 +21,17 @@ from .controllers.rbf_blf import OutputFeedback
 from .exceptions import ConfigurationError
 from .plant import Plant
 from .result import SimulationResult, package_versions
-from .trajectory import FunctionReference, Reference, Sinusoid
+from .trajectory import FunctionReference, Quintic, Reference, Sinusoid
 
-__all__ = ["build_program", "evaluate", "simulate", "validate_run"]
+__all__ = ["INTEGRATORS", "build_program", "evaluate", "max_step", "simulate", "validate_run"]
 
 DIVERGENCE_Q = K.DIVERGENCE_Q
+#: The integrators of :func:`simulate`.
+INTEGRATORS = ("adaptive", "rk4")
+#: Default tolerances of the adaptive integrator, and its smallest step [s].
+DEFAULT_RTOL, DEFAULT_ATOL, MIN_STEP = 1e-6, 1e-8, 1e-9
+#: Dormand-Prince 5(4)'s stability limit on the negative real axis (|h lambda|).
+DOPRI5_STABILITY = 3.3
 
 
 def build_program(
@@ -68,6 +74,7 @@ def validate_run(
     q0: Any = None,
     dq0: Any = None,
     record_every: int | None = None,
+    integrator: str = "adaptive",
 ) -> tuple[Reference, float, float, np.ndarray, np.ndarray, int]:
     """Check a run's settings once, before anything runs; raise ConfigurationError on the first problem.
 
@@ -105,7 +112,14 @@ def validate_run(
             f"initial error |e1| = {abs(e10[i]):.4g} on joint {robot.joint_names[i]!r} is not below the bound "
             f"b = {bound[i]:.4g}; the barrier needs |q0 - q_d(0)| < b (start on the reference or raise b)"
         )
-    if isinstance(controller, OutputFeedback) and dt > controller.observer.max_rk4_step():
+    if integrator not in INTEGRATORS:
+        raise ConfigurationError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
+    if integrator == "adaptive" and getattr(controller, "tau_feedback", "") == "previous-step":
+        raise ConfigurationError(
+            "tau_feedback = 'previous-step' holds the torque over one fixed step; use integrator = 'rk4' "
+            "with it, or tau_feedback = 'filtered' with the adaptive integrator"
+        )
+    if integrator == "rk4" and isinstance(controller, OutputFeedback) and dt > controller.observer.max_rk4_step():
         raise ConfigurationError(
             f"dt = {dt:g} s is too long for the observer (eps = {controller.observer.eps:g}): RK4 needs "
             f"dt <= {controller.observer.max_rk4_step():.3g} s; lower dt or raise eps"
@@ -200,50 +214,92 @@ def simulate(
     reference: Reference | None = None,
     *,
     duration: float,
+    integrator: str = "adaptive",
     dt: float = 1e-4,
+    rtol: float = DEFAULT_RTOL,
+    atol: float = DEFAULT_ATOL,
+    min_step: float = MIN_STEP,
     q0: Any = None,
     dq0: Any = None,
     record_every: int | None = None,
     progress: Callable[[float, float], None] | None = None,
-    stop_on_violation: bool = True,
+    stop_on_violation: bool | None = None,
     metadata: dict[str, Any] | None = None,
 ) -> SimulationResult:
-    """Simulate the closed loop with classic fixed-step RK4.
+    """Simulate the closed loop, with an error-controlled Dormand-Prince 5(4) or fixed-step RK4.
 
-    The state is y = [q, q', z] (z: the controller's weights and observer). Each RK stage
-    runs one compiled kernel (reference, controller, deadzone, disturbance) and Pinocchio's
-    ABA. The torque tau in X_tau is the one computed at the start of the previous step and
-    held over the current step (0 before the first step).
+    The state is y = [q, q', z] (z: the controller's weights, observer and torque filter).
+    Each stage runs one compiled kernel (reference, controller, deadzone, disturbance) and
+    Pinocchio's ABA (plus the model terms a model-based law needs).
+
+    Integrators (``integrator``):
+
+    * ``"adaptive"`` (default): Dormand-Prince 5(4) with its embedded error estimate in the
+      max norm, err = max_j |y5_j - y4_j| / (atol + rtol max(|y0_j|, |y5_j|)), and Hairer's
+      PI step-size controller (DOPRI5: safety 0.9, beta 0.04, factors in [0.1, 5]). Steps
+      land exactly on the record times and on the hold boundaries of the disturbance noise,
+      and never exceed 0.9 times the method's stability limit on the observer's fastest pole.
+      ``dt`` is the first step tried.
+    * ``"rk4"``: classic RK4 with the fixed step ``dt``.
+
+    A stage that leaves the barrier's domain (|e1_i| >= b_i) or turns non-finite is a
+    numerical event, not a violation: the adaptive integrator rejects the step and retries it
+    4 times shorter (status ``"step_too_small"`` below ``min_step``); RK4 ends with
+    ``"step_failed"``. Only an accepted state with |e1_i| >= b_i is ``"constraint_violated"``.
 
     Args:
         plant: The :class:`Plant`.
         controller: Any controller of :mod:`nlinkbln.controllers`.
         reference: Desired trajectory (default: the paper's 0.1 sin(0.5 t) on every joint).
         duration: Simulated time [s], > 0.
-        dt: Integration step [s], > 0 (default 1e-4, the converged step of the paper case).
+        integrator: ``"adaptive"`` or ``"rk4"``.
+        dt: RK4's step, or the adaptive integrator's first step [s], > 0.
+        rtol, atol: Relative and absolute tolerances of the adaptive integrator.
+        min_step: The adaptive integrator's smallest step [s].
         q0: Initial joint positions (default: q_d(0)).
         dq0: Initial joint velocities (default: 0, as in the paper).
-        record_every: Keep every k-th step (default: every 1 ms).
+        record_every: Keep every k-th RK4 step; adaptive: a sample every k dt seconds
+            (default: every 1 ms for both).
         progress: Called as ``progress(t, duration)`` about every 1 % of the run.
-        stop_on_violation: For a constrained controller, stop when |e1_i| reaches b_i
-            (the barrier is undefined past it). The status says so.
+        stop_on_violation: None (default): a constrained controller stops when |e1_i| reaches
+            b_i (its barrier is undefined beyond), an unconstrained one runs on and records the
+            violation. True: unconstrained controllers stop too, at the first recorded sample
+            with |e1_i| >= b_i. False is refused for a constrained controller.
         metadata: Extra entries stored in the result's configuration.
 
     Returns:
-        A :class:`SimulationResult`; its ``status`` is ``"completed"``,
-        ``"constraint_violated"``, ``"diverged"`` or ``"interrupted"`` (Ctrl-C), and the data
-        computed up to then is kept.
+        A :class:`SimulationResult`; its ``status`` is one of :data:`~nlinkbln.result.STATUSES`
+        (``"completed"``, ``"constraint_violated"``, ``"diverged"``, ``"step_too_small"``,
+        ``"step_failed"``, ``"interrupted"``), its ``message`` says why a run ended early and
+        names the joint, and the data computed up to then is kept.
 
     Raises:
-        ConfigurationError: Bad duration, dt, initial state, or a start outside the bound.
+        ConfigurationError: Bad duration, dt, tolerances, initial state, or a start outside the bound.
     """
+    if integrator not in INTEGRATORS:
+        raise ConfigurationError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
     reference, duration, dt, q0, dq0, record_every = validate_run(
-        plant, controller, reference, duration=duration, dt=dt, q0=q0, dq0=dq0, record_every=record_every
+        plant,
+        controller,
+        reference,
+        duration=duration,
+        dt=dt,
+        q0=q0,
+        dq0=dq0,
+        record_every=record_every,
+        integrator=integrator,
     )
+    rtol, atol, min_step = (positive_scalar(k, v) for k, v in (("rtol", rtol), ("atol", atol), ("min_step", min_step)))
+    if stop_on_violation is False and controller.constrained:
+        raise ConfigurationError(
+            "stop_on_violation=False needs an unconstrained controller: the log barrier is undefined at "
+            "|e1| >= b; use controller.unconstrained() to run past the bound"
+        )
     robot = plant.robot
     n = robot.n
     bound = controller.bound(n)
     w, ix, fp = build_program(plant, controller, reference, duration=duration)
+    ix[K.I_INTEG] = K.INTEG_DOPRI5 if integrator == "adaptive" else K.INTEG_RK4
     nz = controller.state_size(n)
     ny = 2 * n + nz
     y0 = ix[K.W_Y0]
@@ -251,13 +307,18 @@ def simulate(
     w[y0 + n : y0 + 2 * n] = dq0
     w[y0 + 2 * n : y0 + ny] = controller.initial_state(n, q0, dq0)
 
-    nsteps = int(math.ceil(duration / dt - 1e-9))
-    nrec = nsteps // record_every + 2
-    rec = _Recorder(nrec, n, nz, controller)
+    loop = _Loop(plant, controller, reference, w, ix, fp, dt, progress, duration)
+    loop.stop_unconstrained = bool(stop_on_violation) and not controller.constrained
     t_start = time.perf_counter()
-    status, t_stop, message = _run(
-        plant, controller, reference, w, ix, fp, dt, nsteps, record_every, rec, progress, stop_on_violation, duration
-    )
+    if integrator == "rk4":
+        nsteps = int(math.ceil(duration / dt - 1e-9))
+        rec = _Recorder(nsteps // record_every + 2, n, nz, controller)
+        status, t_stop, message = loop.run_rk4(nsteps, record_every, rec)
+    else:
+        record_dt = record_every * dt
+        rec = _Recorder(int(math.ceil(duration / record_dt - 1e-9)) + 2, n, nz, controller)
+        hmax = max_step(plant, controller, reference, record_dt)
+        status, t_stop, message = loop.run_adaptive(record_dt, hmax, rtol, atol, min_step, rec)
     wall = time.perf_counter() - t_start
 
     config = {
@@ -267,12 +328,14 @@ def simulate(
         if not isinstance(reference, FunctionReference)
         else {"type": "FunctionReference", "fn": repr(reference.fn)},
         "duration": duration,
+        "integrator": integrator,
         "dt": dt,
         "q0": q0.tolist(),
         "dq0": dq0.tolist(),
         "record_every": record_every,
         "joint_kinds": [j.kind for j in robot.joints],
         "stop_on_violation": stop_on_violation,
+        **({"rtol": rtol, "atol": atol, "min_step": min_step} if integrator == "adaptive" else {}),
         **(metadata or {}),
     }
     return rec.result(
@@ -284,10 +347,40 @@ def simulate(
         constrained=controller.constrained,
         joint_names=list(robot.joint_names),
         wall_seconds=wall,
-        steps=rec.steps,
+        steps=loop.accepted,
+        rejected_steps=loop.rejected,
         versions=package_versions(),
         z_final=w[y0 + 2 * n : y0 + ny].copy(),
     )
+
+
+def max_step(plant: Plant, controller: Controller, reference: Reference, record_dt: float) -> float:
+    """The adaptive integrator's largest step [s].
+
+    The smallest of: the record interval; the hold time of the disturbance noise (when there
+    is noise: it is piecewise constant, and steps land on its boundaries); a tenth of the
+    reference's shortest period; and 0.9 times Dormand-Prince's stability limit (3.3 on the
+    negative real axis) over the observer's fastest pole, so that the error controller does
+    not hunt at the edge of stability.
+    """
+    h = record_dt
+    dist = plant.disturbance
+    if dist.noise_std > 0:
+        h = min(h, dist.noise_dt)
+    h = min(h, 0.1 * _shortest_period(reference))
+    if isinstance(controller, OutputFeedback):
+        h = min(h, 0.9 * DOPRI5_STABILITY / float(np.max(np.abs(controller.observer.poles()))))
+    return h
+
+
+def _shortest_period(reference: Reference) -> float:
+    """The shortest period of a sinusoidal reference, the shortest segment of a quintic [s]; else inf."""
+    if isinstance(reference, Sinusoid):
+        om = np.abs(np.asarray(reference.frequency, dtype=float))
+        return 2 * math.pi / float(om.max()) if np.any(om > 0) else math.inf
+    if isinstance(reference, Quintic):
+        return float(np.min(np.diff(np.asarray(reference.times, dtype=float))))
+    return math.inf
 
 
 class _Recorder:
@@ -372,120 +465,329 @@ def _entry_point(kernel: Any, args: tuple[Any, ...]) -> Any:
         return kernel
 
 
-def _run(
-    plant: Plant,
-    controller: Controller,
-    reference: Reference,
-    w: np.ndarray,
-    ix: np.ndarray,
-    fp: np.ndarray,
-    dt: float,
-    nsteps: int,
-    record_every: int,
-    rec: _Recorder,
-    progress: Callable[[float, float], None] | None,
-    stop_on_violation: bool,
-    duration: float,
-) -> tuple[str, float, str]:
-    """The integration loop: per RK stage one kernel call and one ABA call (hot path)."""
-    robot = plant.robot
-    model, data = robot.model, robot.data
-    n = robot.n
-    ys = ix[K.W_YS]
-    qp = w[ix[K.W_QP] : ix[K.W_QP] + robot.model.nq]
-    dqs = w[ys + n : ys + 2 * n]
-    u = w[ix[K.W_U] : ix[K.W_U] + n]
-    refbuf = w[ix[K.W_REF] : ix[K.W_REF] + 3 * n]
-    external = reference.kind == K.REF_EXTERNAL
-    model_mode = controller.mode != K.MODE_RBF
-    aba = pin.aba
-    rnea, cor, grav = pin.rnea, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity
-    pd_mode = controller.mode == K.MODE_PD
-    no_c = np.zeros((n, n))
-    dal = w[ix[K.W_T] + K.T_DAL * n : ix[K.W_T] + (K.T_DAL + 1) * n]
-    # the arrays Pinocchio returns in the loop, checked once against the compiled signatures
-    q_pin, dq0 = qp.copy(), dqs.copy()
-    ddq0 = aba(model, data, q_pin, dq0, u.copy())
-    R0 = rnea(model, data, q_pin, dq0, dq0) if not pd_mode else grav(model, data, q_pin)
-    C0 = cor(model, data, q_pin, dq0) if not pd_mode else no_c
-    if model_mode:
-        rbf_stage = None
-        prepare = _entry_point(K.model_prepare, (0, 0.0, dt, w, ix, fp, ddq0))
-        model_stage = _entry_point(K.model_stage, (0, 0.0, dt, w, ix, fp, R0, C0))
-    else:
-        rbf_stage = _entry_point(K.rbf_stage, (0, 0.0, dt, w, ix, fp, ddq0))
-    stop_on_barrier = stop_on_violation and controller.constrained
+class _Loop:
+    """The integration loops, written once for every controller.
 
-    def stage(s: int, t: float, ddq: np.ndarray) -> tuple[int, np.ndarray]:
-        """The general stage: external reference and/or model terms from Pinocchio."""
-        if external:
-            refbuf[:] = np.concatenate(reference(t + K.RK_A[s % 4] * dt, n))
+    Holds the pre-bound kernel entry points and Pinocchio calls of one run; ``stage(s, t, h,
+    ddq)`` runs stage s of a step of length h from t (kernel, model terms, ABA) and returns
+    (flag, q''). The RK4 loop inlines the RBF stages (its hot path); the adaptive loop calls
+    ``stage``.
+    """
+
+    def __init__(
+        self,
+        plant: Plant,
+        controller: Controller,
+        reference: Reference,
+        w: np.ndarray,
+        ix: np.ndarray,
+        fp: np.ndarray,
+        dt: float,
+        progress: Callable[[float, float], None] | None,
+        duration: float,
+    ) -> None:
+        robot = plant.robot
+        self.robot, self.controller, self.reference = robot, controller, reference
+        self.w, self.ix, self.fp = w, ix, fp
+        self.dt, self.duration, self.progress = dt, duration, progress
+        self.n = n = robot.n
+        self.accepted = 0
+        self.rejected = 0
+        self.stop_unconstrained = False
+        model, data = robot.model, robot.data
+        ys = ix[K.W_YS]
+        self.qp = qp = w[ix[K.W_QP] : ix[K.W_QP] + robot.model.nq]
+        self.dqs = dqs = w[ys + n : ys + 2 * n]
+        self.u = u = w[ix[K.W_U] : ix[K.W_U] + n]
+        self.e1_row = w[ix[K.W_T] + K.A_E1 * n : ix[K.W_T] + (K.A_E1 + 1) * n]
+        self.aux_e1 = w[ix[K.W_AUX] + K.A_E1 * n : ix[K.W_AUX] + (K.A_E1 + 1) * n]
+        self.bound = controller.bound(n)
+        refbuf = w[ix[K.W_REF] : ix[K.W_REF] + 3 * n]
+        external = reference.kind == K.REF_EXTERNAL
+        self.model_mode = model_mode = controller.mode != K.MODE_RBF
+        aba = pin.aba
+        rnea, cor, grav = pin.rnea, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity
+        pd_mode = controller.mode == K.MODE_PD
+        no_c = np.zeros((n, n))
+        dal = w[ix[K.W_T] + K.T_DAL * n : ix[K.W_T] + (K.T_DAL + 1) * n]
+        # the arrays Pinocchio returns in the loop, checked once against the compiled signatures
+        q_pin, dq0 = qp.copy(), dqs.copy()
+        ddq0 = aba(model, data, q_pin, dq0, u.copy())
+        R0 = rnea(model, data, q_pin, dq0, dq0) if not pd_mode else grav(model, data, q_pin)
+        C0 = cor(model, data, q_pin, dq0) if not pd_mode else no_c
         if model_mode:
-            flag = prepare(s, t, dt, w, ix, fp, ddq)
-            if pd_mode:
-                flag |= model_stage(s % 4, t, dt, w, ix, fp, grav(model, data, qp), no_c)
-            else:
-                flag |= model_stage(s % 4, t, dt, w, ix, fp, rnea(model, data, qp, dqs, dal), cor(model, data, qp, dqs))
+            prepare = _entry_point(K.model_prepare, (0, 0.0, dt, w, ix, fp, ddq0))
+            model_stage = _entry_point(K.model_stage, (0, 0.0, dt, w, ix, fp, R0, C0))
         else:
-            flag = rbf_stage(s, t, dt, w, ix, fp, ddq)
-        return flag, aba(model, data, qp, dqs, u)
+            self.rbf_stage = rbf_stage = _entry_point(K.rbf_stage, (0, 0.0, dt, w, ix, fp, ddq0))
+        self.fast = not external and not model_mode
 
-    fast = not external and not model_mode
-    status, message = "completed", ""
-    t = 0.0
-    ddq = np.zeros(n)
-    # progress reports land on recorded steps, so the per-step fast path tests one condition
-    report = max(record_every, (nsteps // 100) // record_every * record_every)
-    OUT, NONF = K.OUTSIDE_BARRIER, K.NONFINITE
-    fatal = NONF | (OUT if stop_on_barrier else 0)
-    try:
-        for j in range(nsteps + 1):
-            t = j * dt
-            if fast:
-                flag = rbf_stage(4 if j else 0, t, dt, w, ix, fp, ddq)
-                ddq = aba(model, data, qp, dqs, u)
+        def stage(s: int, t: float, h: float, ddq: np.ndarray) -> tuple[int, np.ndarray]:
+            """Stage s of the step [t, t + h]: kernel(s) and Pinocchio; (flag, q'')."""
+            if external:
+                c = 0.0 if s in (0, K.RK4_FINISH) else (K.DP_C[s] if ix[K.I_INTEG] == K.INTEG_DOPRI5 else K.RK_A[s])
+                refbuf[:] = np.concatenate(reference(t + c * h, n))
+            if model_mode:
+                flag = prepare(s, t, h, w, ix, fp, ddq)
+                s = 0 if s == K.RK4_FINISH else s
+                if pd_mode:
+                    flag |= model_stage(s, t, h, w, ix, fp, grav(model, data, qp), no_c)
+                else:
+                    flag |= model_stage(s, t, h, w, ix, fp, rnea(model, data, qp, dqs, dal), cor(model, data, qp, dqs))
             else:
-                flag, ddq = stage(4 if j else 0, t, ddq)
-            recorded = j % record_every == 0 or j == nsteps or bool(flag & fatal)
-            if recorded:
-                rec.add(t, w, ix, finite_only=bool(flag & NONF))
-                rec.steps = j
-            if flag & fatal or j == nsteps:
-                break
-            if progress is not None and j % report == 0:
-                progress(t, duration)
-            if fast:
-                f1 = rbf_stage(1, t, dt, w, ix, fp, ddq)
-                ddq = aba(model, data, qp, dqs, u)
-                f2 = rbf_stage(2, t, dt, w, ix, fp, ddq)
-                ddq = aba(model, data, qp, dqs, u)
-                f3 = rbf_stage(3, t, dt, w, ix, fp, ddq)
-                ddq = aba(model, data, qp, dqs, u)
-            else:
-                f1, ddq = stage(1, t, ddq)
-                f2, ddq = stage(2, t, ddq)
-                f3, ddq = stage(3, t, ddq)
-            inner = (f1 | f2 | f3) & fatal
-            if inner:
-                # a stage of step j left the barrier's domain or overflowed: the step is not
-                # taken, and the run ends at its start, whose state and outputs are recorded
-                flag = inner
-                if not recorded:
-                    rec.add(t, w, ix)
-                rec.steps = j
-                break
-        if flag & OUT and stop_on_barrier:
-            status = "constraint_violated"
-            message = f"|e1| reached the bound b at t = {t:.4f} s (the barrier is undefined beyond it)"
-        elif flag & NONF:
-            status = "diverged"
-            message = f"the state diverged (non-finite, |q| > {DIVERGENCE_Q:g} or |dq| > {K.DIVERGENCE_DQ:g}) at t = {t:.4f} s"
-    except KeyboardInterrupt:
-        status = "interrupted"
-        message = f"interrupted by the user at t = {t:.4f} s"
-        if rec.k == 0 or rec.t[rec.k - 1] != t:
-            rec.add(t, w, ix)
+                flag = rbf_stage(s, t, h, w, ix, fp, ddq)
+            return flag, aba(model, data, qp, dqs, u)
+
+        self.stage = stage
+        self.aba = aba
+        self.model, self.data = model, data
+
+    # ------------------------------------------------------------ diagnostics
+    def _worst_joint(self, e1: np.ndarray) -> tuple[str, float]:
+        """(joint name, |e1|/b) of the joint closest to (or past) its bound."""
+        r = np.abs(e1) / self.bound
+        i = int(np.nanargmax(np.where(np.isfinite(r), r, np.inf)))
+        return self.robot.joint_names[i], float(r[i])
+
+    def _component_joint(self, j: int) -> str:
+        """The joint (and what) state component j belongs to."""
+        n = self.n
+        names = self.robot.joint_names
+        if j < n:
+            return f"q of joint {names[j]!r}"
+        if j < 2 * n:
+            return f"q' of joint {names[j - n]!r}"
+        i = int(self.controller.state_joints(n)[j - 2 * n])
+        return f"the controller state of joint {names[i]!r}"
+
+    def _violated_unconstrained(self) -> bool:
+        return self.stop_unconstrained and bool(np.any(np.abs(self.aux_e1) >= self.bound))
+
+    # ------------------------------------------------------------------- RK4
+    def run_rk4(self, nsteps: int, record_every: int, rec: _Recorder) -> tuple[str, float, str]:
+        """Fixed-step RK4 (the hot path: one kernel and one ABA call per stage)."""
+        w, ix, fp, dt = self.w, self.ix, self.fp, self.dt
+        model, data, qp, dqs, u, aba = self.model, self.data, self.qp, self.dqs, self.u, self.aba
+        stage, fast, progress, duration = self.stage, self.fast, self.progress, self.duration
+        rbf_stage = self.rbf_stage if fast else None
+        n = self.n
+        status, message = "completed", ""
+        t = 0.0
+        ddq = np.zeros(n)
+        # progress reports land on recorded steps, so the per-step fast path tests one condition
+        report = max(record_every, (nsteps // 100) // record_every * record_every)
+        OUT, NONF, FINISH = K.OUTSIDE_BARRIER, K.NONFINITE, K.RK4_FINISH
+        fatal = NONF | (OUT if self.controller.constrained else 0)
+        failed_stage = 0
+        try:
+            for j in range(nsteps + 1):
+                t = j * dt
+                if fast:
+                    flag = rbf_stage(FINISH if j else 0, t, dt, w, ix, fp, ddq)
+                    ddq = aba(model, data, qp, dqs, u)
+                else:
+                    flag, ddq = stage(FINISH if j else 0, t, dt, ddq)
+                recorded = j % record_every == 0 or j == nsteps or bool(flag & fatal)
+                if recorded:
+                    rec.add(t, w, ix, finite_only=bool(flag & NONF))
+                    self.accepted = j
+                    if self._violated_unconstrained():
+                        flag |= OUT
+                        break
+                if flag & fatal or j == nsteps:
+                    break
+                if progress is not None and j % report == 0:
+                    progress(t, duration)
+                ddq_s0 = ddq
+                if fast:
+                    f1 = rbf_stage(1, t, dt, w, ix, fp, ddq)
+                    ddq = aba(model, data, qp, dqs, u)
+                    f2 = rbf_stage(2, t, dt, w, ix, fp, ddq)
+                    ddq = aba(model, data, qp, dqs, u)
+                    f3 = rbf_stage(3, t, dt, w, ix, fp, ddq)
+                    ddq = aba(model, data, qp, dqs, u)
+                else:
+                    f1, ddq = stage(1, t, dt, ddq)
+                    f2, ddq = stage(2, t, dt, ddq)
+                    f3, ddq = stage(3, t, dt, ddq)
+                inner = (f1 | f2 | f3) & fatal
+                if inner:
+                    # a stage of step j left the barrier's domain or overflowed: a numerical
+                    # failure of the step, not of the system; the run ends at the step's start
+                    failed_stage = 1 if f1 & fatal else (2 if f2 & fatal else 3)
+                    flag = inner
+                    ddq = ddq_s0
+                    for st in range(1, failed_stage + 1):  # again, to read the failing stage's e1
+                        _, ddq = stage(st, t, dt, ddq)
+                    if not recorded:
+                        rec.add(t, w, ix)
+                    self.accepted = j
+                    break
+            if failed_stage:
+                status = "step_failed"
+                if flag & OUT:
+                    joint, ratio = self._worst_joint(self.e1_row)
+                    why = f"RK4 stage {failed_stage} put joint {joint!r} outside the barrier (|e1| = {ratio:.3g} b)"
+                else:
+                    why = f"RK4 stage {failed_stage} overflowed (non-finite or beyond the divergence limits)"
+                message = (
+                    f"the step from t = {t:.6g} s failed: {why} while the accepted state is inside; "
+                    f"use a smaller dt than {dt:g} s or the adaptive integrator"
+                )
+            elif flag & OUT:
+                joint, ratio = self._worst_joint(self.aux_e1)
+                status = "constraint_violated"
+                message = f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s"
+            elif flag & NONF:
+                status = "diverged"
+                message = (
+                    f"the state diverged (non-finite, |q| > {DIVERGENCE_Q:g} or |dq| > {K.DIVERGENCE_DQ:g}) "
+                    f"at t = {t:.6g} s"
+                )
+        except KeyboardInterrupt:
+            return self._interrupted(t, rec)
+        if progress is not None:
+            progress(min(t, duration), duration)
         return status, t, message
-    if progress is not None:
-        progress(min(t, duration), duration)
-    return status, t, message
+
+    def _interrupted(self, t: float, rec: _Recorder) -> tuple[str, float, str]:
+        if rec.k == 0 or rec.t[rec.k - 1] != t:
+            rec.add(t, self.w, self.ix, finite_only=True)
+        return "interrupted", t, f"interrupted by the user at t = {t:.6g} s"
+
+    # -------------------------------------------------------------- adaptive
+    def run_adaptive(
+        self, record_dt: float, hmax: float, rtol: float, atol: float, hmin: float, rec: _Recorder
+    ) -> tuple[str, float, str]:
+        """Dormand-Prince 5(4) with rejection at the barrier and steps landing on the record times."""
+        w, ix, stage = self.w, self.ix, self.stage
+        progress, duration = self.progress, self.duration
+        OUT, NONF = K.OUTSIDE_BARRIER, K.NONFINITE
+        bad_flags = NONF | (OUT if self.controller.constrained else 0)
+        noise = self.controller_noise_dt()
+        error, accept = K.dp_error, K.dp_accept
+        t = 0.0
+        h = min(self.dt, hmax)
+        flag, ddq0 = stage(0, 0.0, h, np.zeros(self.n))
+        rec.add(0.0, w, ix, finite_only=bool(flag & NONF))
+        if flag & NONF:
+            return "diverged", 0.0, "the controller's output at t = 0 is not finite"
+        k_rec = 1
+        t_rec = record_dt
+        next_report = duration / 100.0
+        err_old = 1e-4
+        last_reject = False
+        status, message = "completed", ""
+        try:
+            while t < duration * (1 - 1e-12):
+                t_break = min(t_rec, duration)
+                if noise:
+                    t_break = min(t_break, (math.floor(t / noise + 1e-9) + 1) * noise)
+                h = h_nat = min(h, hmax)
+                landing = t + h >= t_break - 1e-12 * max(1.0, t_break)
+                if landing:
+                    h = t_break - t
+                ddq = ddq0
+                fail = 0
+                for s in range(1, 7):
+                    f, ddq = stage(s, t, h, ddq)
+                    if f & bad_flags:
+                        fail = s
+                        flag = f
+                        break
+                if fail:
+                    at_floor = h <= hmin * 1.000001
+                    if fail == 6 and at_floor and not (flag & NONF):
+                        e, _ = error(h, w, ix, ddq, rtol, atol)
+                        if e <= 1.0:  # an accurate step whose new state is outside: a real violation
+                            accept(w, ix)
+                            t = t_break if landing else t + h
+                            self.accepted += 1
+                            rec.add(t, w, ix)
+                            joint, ratio = self._worst_joint(self.aux_e1)
+                            return (
+                                "constraint_violated",
+                                t,
+                                f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s",
+                            )
+                    self.rejected += 1
+                    last_reject = True
+                    if at_floor:
+                        if flag & OUT:
+                            joint, ratio = self._worst_joint(self.e1_row)
+                            why = (
+                                f"every step down to {hmin:g} s puts joint {joint!r} outside the barrier "
+                                f"(|e1| = {ratio:.4g} b at a stage; the accepted state is inside): the error is being "
+                                "driven into the bound; raise b, the gains or the effort limits, or slow the reference"
+                            )
+                        else:
+                            why = f"every step down to {hmin:g} s overflows (non-finite): the closed loop is unstable"
+                        return "step_too_small", t, f"at t = {t:.6g} s {why}"
+                    h = max(0.25 * h, hmin)
+                    continue
+                err, comp = error(h, w, ix, ddq, rtol, atol)
+                if err <= 1.0:
+                    flag = accept(w, ix)
+                    t = t_break if landing else t + h
+                    ddq0 = ddq
+                    self.accepted += 1
+                    if flag & NONF:
+                        rec.add(t, w, ix, finite_only=True)
+                        return (
+                            "diverged",
+                            t,
+                            (
+                                f"the state diverged (non-finite, |q| > {DIVERGENCE_Q:g} or |dq| > {K.DIVERGENCE_DQ:g}) "
+                                f"at t = {t:.6g} s"
+                            ),
+                        )
+                    if noise and landing and abs(t / noise - round(t / noise)) < 1e-9:
+                        # a new noise sample starts here: stage 0 again (first-same-as-last would
+                        # carry the last sample's slope into the new interval)
+                        _, ddq0 = stage(0, t, h, ddq0)
+                    if landing and t_break == t_rec:
+                        rec.add(t, w, ix)
+                        k_rec += 1
+                        t_rec = k_rec * record_dt
+                        if self._violated_unconstrained():
+                            joint, ratio = self._worst_joint(self.aux_e1)
+                            return (
+                                "constraint_violated",
+                                t,
+                                (f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s"),
+                            )
+                    # Hairer's DOPRI5 PI controller: growth in [0.2, 10], none right after a rejection
+                    q = max(0.1, min(5.0, err**0.17 / err_old**0.04 / 0.9))
+                    growth = min(1.0, 1.0 / q) if last_reject else 1.0 / q
+                    err_old = max(err, 1e-4)
+                    last_reject = False
+                    h = h * growth if not landing or growth < 1.0 else max(h * growth, h_nat)
+                    if progress is not None and t >= next_report:
+                        progress(t, duration)
+                        next_report = t + duration / 100.0
+                else:
+                    self.rejected += 1
+                    last_reject = True
+                    h_new = h * max(0.2, 0.9 / err**0.17)
+                    if h_new < hmin:
+                        return (
+                            "step_too_small",
+                            t,
+                            (
+                                f"at t = {t:.6g} s the error estimate needs a step below {hmin:g} s; it is largest in "
+                                f"{self._component_joint(comp)}: raise rtol/atol ({rtol:g}/{atol:g}) or look at that "
+                                "joint's gains and limits"
+                            ),
+                        )
+                    h = h_new
+            if rec.t[rec.k - 1] != t:
+                rec.add(t, w, ix)
+        except KeyboardInterrupt:
+            return self._interrupted(t, rec)
+        if progress is not None:
+            progress(min(t, duration), duration)
+        return status, t, message
+
+    def controller_noise_dt(self) -> float:
+        """The noise hold time when the plant has noise (steps land on its boundaries), else 0."""
+        return float(self.fp[self.ix[K.F_NOISEDT]]) if self.ix[K.I_NNOISE] > 0 else 0.0

@@ -339,3 +339,22 @@ def test_summary_records_gains_bound_integrator(tmp_path: Path, capsys: pytest.C
     assert s["controller"] == "StateFeedback" and s["label"] == "state-feedback"
     assert s["k1"] == [6.0, 6.0] and s["K2"] == [7.0, 8.0] and s["bound"] == [0.004, 0.006]
     assert s["integrator"] in ("rk4", "adaptive") and s["dt"] == 1e-4
+
+
+def test_early_end_exits_3_with_the_status(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 11: a run that ends early says why on one line and exits 3; its result is kept."""
+    code, _, err = run(
+        capsys, "simulate", "--integrator", "rk4", "--bound", "0.0003", "--duration", "0.2",
+        "--out", str(tmp_path), "--quiet", "--no-plots",
+    )  # fmt: skip
+    assert code == 3
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("nlinkbln: step_failed: the step from t = ") and "adaptive" in last
+    assert nb.SimulationResult.load(tmp_path / "result.npz").status == "step_failed"
+    code, _, err = run(
+        capsys, "simulate", "--integrator", "adaptive", "--bound", "0.0003", "--duration", "0.05",
+        "--out", str(tmp_path / "a"), "--quiet", "--no-plots",
+    )  # fmt: skip
+    assert code == 0, err
+    code, out, _ = run(capsys, "simulate", "--help")
+    assert "exit codes:" in out and "3    the run ended early" in out

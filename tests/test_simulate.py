@@ -20,8 +20,8 @@ def plant(paper_robot: nb.RobotModel) -> nb.Plant:
 @pytest.mark.parametrize("ctrl", [nb.StateFeedback(), nb.ModelBased()], ids=lambda c: c.label)
 def test_halving_dt_changes_little(plant: nb.Plant, ctrl: nb.Controller) -> None:
     # the default step is converged: on 2 s, q at dt and dt/2 differ by < 1 % of the bound
-    a = nb.simulate(plant, ctrl, duration=2.0, dt=1e-4)
-    b = nb.simulate(plant, ctrl, duration=2.0, dt=5e-5)
+    a = nb.simulate(plant, ctrl, duration=2.0, integrator="rk4", dt=1e-4)
+    b = nb.simulate(plant, ctrl, duration=2.0, integrator="rk4", dt=5e-5)
     assert a.status == b.status == "completed"
     np.testing.assert_allclose(a.t, b.t, atol=1e-12)
     assert np.abs(a.q - b.q).max() < 5e-5  # 1 % of b = 0.005 rad
@@ -33,8 +33,8 @@ def test_output_feedback_converges_until_its_oscillation_sets_in(plant: nb.Plant
     # deadzone band (tau_2 swings between -10 and 25 N m) from about t = 0.04 s. Its phase is
     # sensitive to any perturbation, dt included, so trajectories agree pointwise only
     # before it; after, their statistics agree.
-    a = nb.simulate(plant, nb.OutputFeedback(), duration=2.0, dt=1e-4)
-    b = nb.simulate(plant, nb.OutputFeedback(), duration=2.0, dt=5e-5)
+    a = nb.simulate(plant, nb.OutputFeedback(), duration=2.0, integrator="rk4", dt=1e-4)
+    b = nb.simulate(plant, nb.OutputFeedback(), duration=2.0, integrator="rk4", dt=5e-5)
     early = a.t <= 0.03
     assert np.abs(a.q[early] - b.q[early]).max() < 2e-5  # 0.4 % of b
     np.testing.assert_allclose(a.max_abs_e1(), b.max_abs_e1(), rtol=0.1)
@@ -42,7 +42,7 @@ def test_output_feedback_converges_until_its_oscillation_sets_in(plant: nb.Plant
 
 
 def test_records_every_k_steps(plant: nb.Plant) -> None:
-    r = nb.simulate(plant, nb.StateFeedback(), duration=0.1, dt=1e-4, record_every=25)
+    r = nb.simulate(plant, nb.StateFeedback(), duration=0.1, integrator="rk4", dt=1e-4, record_every=25)
     assert r.t.size == 41 and r.t[1] == pytest.approx(25e-4)
     assert r.steps == 1000
     np.testing.assert_allclose(r.e1, r.q - r.qd, atol=1e-15)
@@ -77,22 +77,36 @@ def test_save_load_round_trip(plant: nb.Plant, tmp_path: Path) -> None:
     assert s.summary()["max_abs_e1"] == r.summary()["max_abs_e1"]
 
 
-def test_violation_is_reported_and_data_kept(plant: nb.Plant) -> None:
-    r = nb.simulate(plant, nb.StateFeedback(barrier=nb.LogBarrier(0.0003)), duration=1.0, record_every=1)
-    assert r.status == "constraint_violated"
-    assert 0 < r.t_end < 1.0 and "bound" in r.message
-    assert r.t[-1] == pytest.approx(r.t_end)
-    assert r.t.size > 5 and np.all(np.isfinite(r.q))
-    assert r.violated() and r.first_violation_time() is not None
-    # the unconstrained variant runs on and only reports
-    u = nb.simulate(plant, nb.StateFeedback(barrier=nb.LogBarrier(0.0003)).unconstrained(), duration=1.0)
-    assert u.status == "completed" and u.violated()
-    assert u.first_violation_time() < 1.0
+def test_a_stage_outside_the_barrier_is_a_step_failure_not_a_violation(plant: nb.Plant) -> None:
+    """Issue 11: RK4 at 1e-4 with b = 0.0003 used to say constraint_violated with |e1| < 0.1 b."""
+    ctrl = nb.StateFeedback(barrier=nb.LogBarrier(0.0003))
+    r = nb.simulate(plant, ctrl, duration=1.0, integrator="rk4", record_every=1)
+    assert r.status == "step_failed" and 0 < r.t_end < 1.0
+    assert "outside the barrier" in r.message and "joint" in r.message
+    assert "smaller dt" in r.message and "adaptive" in r.message
+    assert np.abs(r.e1).max() < 0.5 * 0.0003  # the accepted states were well inside
+    assert r.t[-1] == pytest.approx(r.t_end) and np.all(np.isfinite(r.q))
+    # the adaptive integrator rejects those steps, shortens them, and completes inside the bound
+    a = nb.simulate(plant, ctrl, duration=0.3)
+    assert a.status == "completed" and a.rejected_steps > 0
+    assert np.abs(a.e1).max() < 0.0003
+
+
+def test_unconstrained_runs_on_unless_asked_to_stop(plant: nb.Plant) -> None:
+    ctrl = nb.StateFeedback().unconstrained()  # violates b = 0.005 at t = 0.036 s (Fig. 12)
+    u = nb.simulate(plant, ctrl, duration=0.1)
+    assert u.status == "completed" and u.violated() and 0.02 < u.first_violation_time() < 0.05
+    s = nb.simulate(plant, ctrl, duration=0.1, stop_on_violation=True)
+    assert s.status == "constraint_violated" and s.t_end == pytest.approx(u.first_violation_time())
+    assert np.abs(s.e1[-1]).max() >= 0.005 and np.abs(s.e1[:-1]).max() < 0.005
+    with pytest.raises(nb.ConfigurationError, match="stop_on_violation=False needs an unconstrained"):
+        nb.simulate(plant, nb.StateFeedback(), duration=0.1, stop_on_violation=False)
 
 
 def test_divergence_is_reported(plant: nb.Plant) -> None:
     ctrl = nb.PDGravity(kp=1e7, kd=1e4)
-    r = nb.simulate(plant, ctrl, nb.Sinusoid(amplitude=0.3, frequency=5.0), duration=0.5, dt=1e-3, dq0=[1.0, 1.0])
+    ref = nb.Sinusoid(amplitude=0.3, frequency=5.0)
+    r = nb.simulate(plant, ctrl, ref, duration=0.5, integrator="rk4", dt=1e-3, dq0=[1.0, 1.0])
     assert r.status == "diverged" and r.t_end < 0.5
     assert "diverged" in r.message
     for name in ("q", "dq", "e1", "tau", "dtau"):
@@ -153,7 +167,7 @@ def test_bad_simulation_settings(plant: nb.Plant, kw: dict, msg: str) -> None:
 
 def test_observer_step_too_long(plant: nb.Plant) -> None:
     with pytest.raises(nb.ConfigurationError, match="too long for the observer"):
-        nb.simulate(plant, nb.OutputFeedback(), duration=0.1, dt=1e-3)
+        nb.simulate(plant, nb.OutputFeedback(), duration=0.1, integrator="rk4", dt=1e-3)
 
 
 def test_load_errors(tmp_path: Path) -> None:
@@ -218,3 +232,73 @@ def test_entry_point_checks_layouts_once() -> None:
         _entry_point(K.rbf_stage, (0, 0.0, 1e-4, w, ix.astype(np.int32), fp, np.zeros(n)))
     with pytest.raises(nb.ConfigurationError, match="argument 6 .* list"):
         _entry_point(K.rbf_stage, (0, 0.0, 1e-4, w, ix, fp, [0.0, 0.0]))
+
+
+def test_adaptive_agrees_with_fine_rk4(paper_robot: nb.RobotModel) -> None:
+    """The default tolerances give the RK4 trajectory at dt = 2.5e-5 to well under 1 % of b."""
+    plant = nb.Plant(paper_robot)
+    for ctrl in (nb.StateFeedback(), nb.ModelBased()):
+        a = nb.simulate(plant, ctrl, duration=1.0)
+        r = nb.simulate(plant, ctrl, duration=1.0, integrator="rk4", dt=2.5e-5)
+        assert a.status == r.status == "completed"
+        np.testing.assert_allclose(a.t, r.t, atol=1e-12)  # records land on the same 1 ms grid
+        assert np.abs(a.q - r.q).max() < 5e-6, ctrl.label  # 0.1 % of b = 0.005
+        assert a.steps < r.steps / 8  # and it takes far fewer steps
+
+
+def test_adaptive_is_exact_on_a_smooth_problem(paper_robot: nb.RobotModel) -> None:
+    """No deadzone, no disturbance: tightening rtol converges, at 5th order, to RK4 at a tiny dt."""
+    plant = nb.Plant(paper_robot, deadzone=nb.NoDeadzone(), disturbance=nb.Disturbance.none())
+    ctrl = nb.ModelBased(barrier=nb.LogBarrier(0.05))
+    ref = nb.Sinusoid(amplitude=0.3, frequency=2.0)
+    q0 = [0.02, -0.02]
+    exact = nb.simulate(plant, ctrl, ref, duration=0.5, integrator="rk4", dt=5e-6, q0=q0, record_every=10000)
+    runs = [
+        nb.simulate(plant, ctrl, ref, duration=0.5, rtol=tol, atol=tol * 1e-2, q0=q0, record_every=500)
+        for tol in (1e-4, 1e-8)
+    ]
+    errs = [np.abs(r.q - exact.q).max() for r in runs]
+    assert errs[1] < 1e-9
+    # global error ~ steps^-5: at least 4th order seen between the two tolerances
+    assert errs[0] / errs[1] > (runs[1].steps / runs[0].steps) ** 4
+
+
+def test_noise_boundaries_are_steps_boundaries(paper_robot: nb.RobotModel) -> None:
+    """With held noise the adaptive steps land on its 1 ms boundaries and match fine RK4."""
+    dist = nb.Disturbance(noise_std=1.0, seed=5)
+    plant = nb.Plant(paper_robot, disturbance=dist)
+    a = nb.simulate(plant, nb.StateFeedback(), duration=0.3)
+    r = nb.simulate(plant, nb.StateFeedback(), duration=0.3, integrator="rk4", dt=2.5e-5)
+    assert a.status == r.status == "completed"
+    assert np.abs(a.q - r.q).max() < 5e-6
+    np.testing.assert_allclose(a.fdis, r.fdis, rtol=1e-12, atol=1e-12)  # the same sample on each record
+
+
+def test_step_too_small_names_the_limiting_state(plant: nb.Plant) -> None:
+    r = nb.simulate(plant, nb.StateFeedback(), duration=0.2, rtol=1e-15, atol=1e-18, min_step=1e-6)
+    assert r.status == "step_too_small" and r.t_end < 0.2
+    assert "below 1e-06 s" in r.message and "joint" in r.message and "rtol" in r.message
+    assert np.all(np.isfinite(r.q)) and r.t[-1] <= r.t_end
+
+
+def test_adaptive_settings_are_checked(plant: nb.Plant) -> None:
+    with pytest.raises(nb.ConfigurationError, match="integrator must be one of adaptive, rk4"):
+        nb.simulate(plant, nb.StateFeedback(), duration=0.1, integrator="euler")
+    with pytest.raises(nb.ConfigurationError, match="rtol must be a finite number > 0"):
+        nb.simulate(plant, nb.StateFeedback(), duration=0.1, rtol=0.0)
+    with pytest.raises(nb.ConfigurationError, match="previous-step.*rk4"):
+        nb.simulate(plant, nb.StateFeedback(tau_feedback="previous-step"), duration=0.1)
+
+
+def test_max_step_follows_noise_reference_and_observer(plant: nb.Plant) -> None:
+    from nlinkbln.simulate import max_step
+
+    of = nb.OutputFeedback()
+    assert max_step(plant, nb.StateFeedback(), nb.Sinusoid.paper(), 1e-3) == 1e-3
+    h = max_step(plant, of, nb.Sinusoid.paper(), 1e-3)
+    assert h == pytest.approx(0.9 * 3.3 / np.abs(of.observer.poles()).max()) and h < 4e-4
+    noisy = nb.Plant(plant.robot, disturbance=nb.Disturbance(noise_std=0.1, noise_dt=2e-4))
+    assert max_step(noisy, nb.StateFeedback(), nb.Sinusoid.paper(), 1e-3) == 2e-4
+    assert max_step(plant, nb.StateFeedback(), nb.Sinusoid(frequency=1000.0), 1e-3) == pytest.approx(
+        0.1 * 2 * np.pi / 1000.0
+    )

@@ -69,6 +69,10 @@ class Controller:
         """z(0)."""
         return np.zeros(self.state_size(n))
 
+    def state_joints(self, n: int) -> np.ndarray:
+        """The joint each entry of z belongs to (int array of length ``state_size(n)``)."""
+        return np.zeros(self.state_size(n), dtype=int)
+
     def weight_blocks(self, n: int) -> list[tuple[str, slice]]:
         """Named slices of z that hold network weights (for the weight-norm plots)."""
         return []

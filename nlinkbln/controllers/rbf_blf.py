@@ -111,6 +111,11 @@ class StateFeedback(Controller):
         N1, N2 = self._nodes()
         return (N1 + N2) * n + self._filter_size(n)
 
+    def state_joints(self, n: int) -> np.ndarray:  # noqa: D102
+        # weights (N x n) row-major: column i is joint i's; the torque filter: one per joint
+        N1, N2 = self._nodes()
+        return np.concatenate([np.tile(np.arange(n), N1 + N2), np.arange(self._filter_size(n)) % max(n, 1)])
+
     def weight_blocks(self, n: int) -> list[tuple[str, slice]]:  # noqa: D102
         N1, N2 = self._nodes()
         blocks = [("W", slice(0, N1 * n))]
@@ -207,6 +212,12 @@ class OutputFeedback(StateFeedback):
 
     def state_size(self, n: int) -> int:  # noqa: D102
         return super().state_size(n) + n * self.observer.order
+
+    def state_joints(self, n: int) -> np.ndarray:  # noqa: D102
+        sj = super().state_joints(n)
+        blk = self.observer_block(n)
+        obs = np.repeat(np.arange(n), self.observer.order)  # pi[i, j] at i * r + j
+        return np.concatenate([sj[: blk.start], obs, sj[blk.start :]])
 
     def observer_block(self, n: int) -> slice:
         """The slice of z holding pi, row-major (n, r): after the weights, before the filter."""
