@@ -1,4 +1,4 @@
-"""Benchmark of the simulator: microseconds per RK4 step, median of repeats.
+"""Benchmarks of the simulator: microseconds per RK4 step, and the two integrators at equal accuracy.
 
 Used by ``nlinkbln bench``. Timings are figures to read, never asserted by tests.
 """
@@ -8,7 +8,7 @@ from __future__ import annotations
 import statistics
 from typing import Any
 
-__all__ = ["BENCH_CASES", "run_bench"]
+__all__ = ["BENCH_CASES", "run_bench", "run_integrator_bench"]
 
 PANDA_FINGERS = ("panda_finger_joint1", "panda_finger_joint2")
 
@@ -43,10 +43,18 @@ def run_bench(
         exp = Experiment.for_robot(spec, locked_joints=locked, controller=kind)
         robot = exp.load_robot()
         plant, ctrl, ref = exp.build(robot)
-        simulate(plant, ctrl, ref, duration=200 * dt, dt=dt)  # warm-up (compiled kernels load)
+        simulate(plant, ctrl, ref, duration=200 * dt, integrator="rk4", dt=dt)  # warm-up (compiled kernels load)
         times = []
         for _ in range(repeats):
-            r = simulate(plant, ctrl, ref, duration=steps * dt, dt=dt, record_every=max(1, int(round(1e-3 / dt))))
+            r = simulate(
+                plant,
+                ctrl,
+                ref,
+                duration=steps * dt,
+                integrator="rk4",
+                dt=dt,
+                record_every=max(1, int(round(1e-3 / dt))),
+            )
             times.append(1e6 * r.wall_seconds / max(r.steps, 1))
         med = statistics.median(times)
         rows.append(
@@ -60,4 +68,81 @@ def run_bench(
                 "status": r.status,
             }
         )
+    return rows
+
+
+#: RK4 steps and adaptive tolerances tried, coarsest first, to meet the accuracy target.
+RK4_STEPS = (1e-3, 5e-4, 2.5e-4, 1e-4, 5e-5, 2.5e-5, 1e-5)
+RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+
+
+def run_integrator_bench(
+    *,
+    duration: float = 1.0,
+    repeats: int = 3,
+    target: float = 1e-3,
+    cases: tuple[tuple[str, tuple[str, ...], str], ...] = BENCH_CASES,
+) -> list[dict[str, Any]]:
+    """Wall time per simulated second of RK4 and of the adaptive integrator at equal accuracy.
+
+    For each case a tight reference run (adaptive, rtol 1e-10, atol 1e-12) gives max_t |e1_i|
+    per joint. RK4 takes the longest step of :data:`RK4_STEPS`, and the adaptive integrator
+    the loosest rtol of :data:`RTOLS` (atol = rtol / 100), whose max |e1_i| are within
+    ``target`` times b of the reference on every joint; each is then timed ``repeats`` times
+    (median). The maximum of |e1| is the reproduction's figure; pointwise agreement is shown
+    too (``rk4_dev_over_b``, ``adaptive_dev_over_b``: max_t |e1 - e1_ref| / b), but the
+    output-feedback loop's 200 Hz chatter makes it dt-sensitive (see the tests).
+
+    Returns:
+        One dict per case: ``robot``, ``controller``, ``n``, ``rk4_dt``, ``rk4_s_per_sim_s``,
+        ``adaptive_rtol``, ``adaptive_s_per_sim_s``, ``speedup`` (RK4 time / adaptive time),
+        the deviations, and ``met`` (False where no setting tried met the target).
+    """
+    import numpy as np
+
+    from .experiment import Experiment
+    from .simulate import simulate
+
+    rows = []
+    for spec, locked, kind in cases:
+        exp = Experiment.for_robot(spec, locked_joints=locked, controller=kind)
+        robot = exp.load_robot()
+        plant, ctrl, ref = exp.build(robot)
+        b = ctrl.bound(robot.n)
+        tight = simulate(plant, ctrl, ref, duration=duration, rtol=1e-10, atol=1e-12)
+
+        def gap(r: Any, tight: Any = tight, b: Any = b) -> tuple[float, float]:
+            dmax = float(np.max(np.abs(r.max_abs_e1() - tight.max_abs_e1()) / b))
+            m = min(len(r.t), len(tight.t))
+            dev = float(np.max(np.abs(r.e1[:m] - tight.e1[:m]) / b))
+            return dmax, dev
+
+        def timed(kw: dict[str, Any], run: Any = (plant, ctrl, ref)) -> float:
+            walls = [simulate(*run, duration=duration, **kw).wall_seconds for _ in range(repeats)]
+            return statistics.median(walls) / duration
+
+        row: dict[str, Any] = {"robot": spec, "controller": kind, "n": robot.n, "met": True}
+        for name, key, values, make in (
+            ("rk4", "rk4_dt", RK4_STEPS, lambda v: {"integrator": "rk4", "dt": v}),
+            ("adaptive", "adaptive_rtol", RTOLS, lambda v: {"rtol": v, "atol": v * 1e-2}),
+        ):
+            chosen = None
+            for v in values:
+                try:
+                    r = simulate(plant, ctrl, ref, duration=duration, **make(v))
+                except Exception:  # e.g. an RK4 step too long for the observer
+                    continue
+                if r.status == tight.status and gap(r)[0] <= target:
+                    chosen = v
+                    break
+            if chosen is None:
+                row["met"] = False
+                chosen = values[-1]
+            r = simulate(plant, ctrl, ref, duration=duration, **make(chosen))
+            row[key] = chosen
+            row[f"{name}_s_per_sim_s"] = round(timed(make(chosen)), 4)
+            row[f"{name}_maxe1_gap_over_b"], row[f"{name}_dev_over_b"] = (float(f"{x:.3g}") for x in gap(r))
+            row[f"{name}_steps_per_sim_s"] = round(r.steps / duration)
+        row["speedup"] = round(row["rk4_s_per_sim_s"] / row["adaptive_s_per_sim_s"], 2)
+        rows.append(row)
     return rows

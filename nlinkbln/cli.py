@@ -143,10 +143,16 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("spec", metavar="SPEC", help="built-in name, example-robot-data name or URDF path")
     i.add_argument("--lock", action="append", default=None, metavar="JOINT", help="freeze a joint (repeatable)")
 
-    b = add("bench", "time the simulator per RK4 step")
+    b = add("bench", "time the simulator: us per RK4 step, and RK4 vs adaptive at equal accuracy")
     b.add_argument("--json", action="store_true", help="print a JSON list")
     b.add_argument("--repeats", type=int, default=5, help="repeats per case (median reported)")
     b.add_argument("--steps", type=int, default=20000, help="RK4 steps per repeat")
+    b.add_argument(
+        "--what",
+        choices=["steps", "integrators", "all"],
+        default="all",
+        help="us per RK4 step, the two integrators at equal accuracy, or both (default)",
+    )
     return p
 
 
@@ -368,16 +374,39 @@ def cmd_bench(args: argparse.Namespace) -> int:
     """``nlinkbln bench``."""
     from .bench import run_bench
 
-    rows = run_bench(repeats=args.repeats, steps=args.steps)
-    if args.json:
-        print(json.dumps(rows, indent=2))
-    else:
-        print(f"{'robot':<12}{'controller':<18}{'n':>3}{'us/step':>10}{'realtime x':>12}")
-        for r in rows:
+    out: dict[str, Any] = {}
+    if args.what in ("steps", "all"):
+        out["rk4_steps"] = rows = run_bench(repeats=args.repeats, steps=args.steps)
+        if not args.json:
+            print(f"{'robot':<12}{'controller':<18}{'n':>3}{'us/step':>10}{'realtime x':>12}")
+            for r in rows:
+                print(
+                    f"{r['robot']:<12}{r['controller']:<18}{r['n']:>3}{r['us_per_step']:>10.2f}"
+                    f"{r['realtime_factor']:>12.1f}"
+                )
+            print(f"(median of {args.repeats} repeats of {args.steps} RK4 steps, dt = 1e-4 s)\n")
+    if args.what in ("integrators", "all"):
+        from .bench import run_integrator_bench
+
+        out["integrators"] = rows = run_integrator_bench(repeats=min(args.repeats, 3))
+        if not args.json:
             print(
-                f"{r['robot']:<12}{r['controller']:<18}{r['n']:>3}{r['us_per_step']:>10.2f}{r['realtime_factor']:>12.1f}"
+                f"{'robot':<12}{'controller':<17}{'n':>2}  {'RK4 dt':>8}{'s/sim s':>9}{'steps/s':>9}"
+                f"  {'rtol':>7}{'s/sim s':>9}{'steps/s':>9}{'speedup':>9}"
             )
-        print(f"(median of {args.repeats} repeats of {args.steps} RK4 steps, dt = 1e-4 s)")
+            for r in rows:
+                print(
+                    f"{r['robot']:<12}{r['controller']:<17}{r['n']:>2}  {r['rk4_dt']:>8.1e}{r['rk4_s_per_sim_s']:>9.3f}"
+                    f"{r['rk4_steps_per_sim_s']:>9}  {r['adaptive_rtol']:>7.0e}{r['adaptive_s_per_sim_s']:>9.3f}"
+                    f"{r['adaptive_steps_per_sim_s']:>9}{r['speedup']:>8.2f}x"
+                    + ("" if r["met"] else "  (target not met)")
+                )
+            print(
+                "(wall seconds per simulated second, median of 3 runs of 1 s, each integrator at its coarsest setting "
+                "whose max |e1| per joint is within 1e-3 b of an rtol = 1e-10 reference)"
+            )
+    if args.json:
+        print(json.dumps(out, indent=2))
     return 0
 
 

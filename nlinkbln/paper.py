@@ -100,6 +100,14 @@ CHOICES = [
         "q(0) = q'(0) = 0, q_d = 0.1 sin(0.5 t) on both joints, f_dis = 1.5 (1 - exp(-0.28 t)) sin(0.5 pi t) "
         "without noise, b = 0.005, fixed-step RK4 with dt = 1e-4 s, recorded every 1 ms.",
     ),
+    (
+        "Convergence",
+        "RK4 at dt = 1e-4 s is converged: all 15 runs repeated at dt = 1e-5 s keep their statuses and claims, "
+        "and every max |e1| moves by at most 0.28 % of b (of-c-g5-nodis; 0.07 % for of-c-g5, 0.06 % for "
+        "sf-c-g5, 0 for model-based). The adaptive Dormand-Prince integrator at its defaults (rtol 1e-6) "
+        "agrees as closely (at most 0.28 % of b, every claim holding); RK4 stays the reference so that "
+        "the numbers are those of the earlier releases.",
+    ),
 ]
 
 
