@@ -43,7 +43,8 @@ from numba import njit
     I_FFDIS,
     I_TAUF,
     I_INTEG,
-) = range(22)
+    I_SAT,
+) = range(23)
 # offsets into fp
 (
     F_K1,
@@ -75,11 +76,15 @@ from numba import njit
     F_DAMP,
     F_HUMP,
     F_TAUF,
-) = range(22, 51)
+    F_EFF,
+    F_CMD,
+    F_KAPPA,
+    F_VMAX,
+) = range(23, 56)
 # offsets into w
-W_Y0, W_YS, W_K, W_QP, W_U, W_TAUH, W_AUX, W_REF, W_S, W_X, W_T = range(51, 62)
-I_QMAP = 62  # 2n ints from here: idx_q of each joint, then 1 if continuous
-IX_SIZE = 62
+W_Y0, W_YS, W_K, W_QP, W_U, W_TAUH, W_AUX, W_REF, W_S, W_X, W_T = range(56, 67)
+I_QMAP = 67  # 2n ints from here: idx_q of each joint, then 1 if continuous
+IX_SIZE = 67
 
 # AUX rows (each n long): what a record holds besides the state
 A_TAU, A_DTAU, A_E1, A_E2, A_QD, A_DQD, A_X2, A_FDIS, A_BAR = range(9)
@@ -461,7 +466,7 @@ def _errors(fp, ix, w, t, oq, ox2):
     oqd, odqd, oddqd = _row(ix, A_QD), _row(ix, A_DQD), _row(ix, T_DDQD)
     oe1, oe2, obar, oal, odal = _row(ix, A_E1), _row(ix, A_E2), _row(ix, A_BAR), _row(ix, T_AL), _row(ix, T_DAL)
     reference(fp, ix, w, t, oqd, odqd, oddqd)
-    k1, b = ix[F_K1], ix[F_B]
+    k1, b, kap = ix[F_K1], ix[F_B], ix[F_KAPPA]
     constr = ix[I_CONSTR]
     flag = OK
     for i in range(n):
@@ -476,25 +481,30 @@ def _errors(fp, ix, w, t, oq, ox2):
             if den <= 0.0:
                 flag = OUTSIDE_BARRIER
                 den = 1e-300
-            w[obar + i] = e1 / den  # d/de1 of the log barrier, eq. (15)
+            w[obar + i] = fp[kap + i] * (e1 / den)  # d/de1 of the log barrier, eq. (15), times kappa_i
         else:
-            w[obar + i] = e1  # quadratic V1 = e1'e1 / 2
+            w[obar + i] = fp[kap + i] * e1  # quadratic V1 = kappa e1'e1 / 2
     return flag
 
 
 @njit(cache=True, inline="always")
 def _plant_input(fp, ix, w, t, tn, odq, s):
-    """u = D(tau) - f_dis(t) - damping dq into w[W_U] (tau from its scratch row).
+    """u = sat(D(tau)) - f_dis(t) - damping dq into w[W_U] (tau from its scratch row).
 
-    At stage 0 the scratch rows are copied to AUX, the values a record keeps.
+    sat clips the torque the joint receives at its effort limit (I_SAT == 1). At stage 0 the
+    scratch rows are copied to AUX, the values a record keeps.
     """
     n = ix[I_N]
     dz, damp, uo = ix[F_DZ], ix[F_DAMP], ix[W_U]
     kind = ix[I_DZKIND]
+    sat, eff = ix[I_SAT], ix[F_EFF]
     otau, odt, ofd = _row(ix, A_TAU), _row(ix, A_DTAU), _row(ix, A_FDIS)
     flag = OK
     for i in range(n):
         d = dz_eval(kind, fp[dz + i], fp[dz + n + i], fp[dz + 2 * n + i], fp[dz + 3 * n + i], w[otau + i])
+        if sat == 1:
+            lim = fp[eff + i]
+            d = min(max(d, -lim), lim)
         f = disturbance(fp, ix, t, tn, i, n)
         w[odt + i] = d
         w[ofd + i] = f
@@ -581,6 +591,26 @@ def _network(fp, ix, w, which, ow, odw, perjoint):
         w[oout + i] = acc
 
 
+@njit(cache=True, inline="always")
+def _limit_command(fp, ix, w, otau, oz, ozd, N1, N2):
+    """Clip tau_i to the command range [tau_lo, tau_hi] whose D(tau) the joint can receive, and
+    stop the adaptation of joint i's weights while it is clipped (conditional integration:
+    the gradient term of (29)-(30) is dropped and only the sigma leakage acts)."""
+    n = ix[I_N]
+    cmd = ix[F_CMD]
+    g1, s1, g2, s2 = ix[F_G1], ix[F_SIG1], ix[F_G2], ix[F_SIG2]
+    for i in range(n):
+        tau = w[otau + i]
+        lo, hi = fp[cmd + i], fp[cmd + n + i]
+        if tau > hi or tau < lo:
+            w[otau + i] = hi if tau > hi else lo
+            for k in range(N1):
+                w[ozd + k * n + i] = -fp[g1 + i] * fp[s1 + i] * w[oz + k * n + i]
+            o = N1 * n
+            for k in range(N2):
+                w[ozd + o + k * n + i] = -fp[g2 + i] * fp[s2 + i] * w[oz + o + k * n + i]
+
+
 # ---- the RBF-BLF controllers, eq. (28)-(30) and (45)-(56) ---------------------------------
 @njit(cache=True)
 def rbf_stage(s, t, dt, w, ix, fp, ddq_prev):
@@ -609,8 +639,10 @@ def rbf_stage(s, t, dt, w, ix, fp, ddq_prev):
     ox2 = _row(ix, A_X2)
     if outfb == 1:
         inv_eps = 1.0 / fp[ix[F_EPS]]
+        vmax = ix[F_VMAX]
         for i in range(n):
-            w[ox2 + i] = w[oz + po + i * r + 1] * inv_eps  # eq. (50)
+            v = w[oz + po + i * r + 1] * inv_eps  # eq. (50)
+            w[ox2 + i] = min(max(v, -fp[vmax + i]), fp[vmax + i])  # Khalil: no peaking past the set
     else:
         for i in range(n):
             w[ox2 + i] = w[odq + i]
@@ -647,6 +679,8 @@ def rbf_stage(s, t, dt, w, ix, fp, ddq_prev):
         for j in range(n):
             acc += fp[k2 + i * n + j] * w[oe2 + j]
         w[otau + i] = -acc - w[oe2 + i] - w[obar + i] + w[onn1 + i] + w[onn2 + i]  # eq. (28) / (54)
+    if ix[I_SAT] == 1:
+        _limit_command(fp, ix, w, otau, oz, ozd, N1, N2)
 
     if outfb == 1:
         # high-gain observer, Lemma 2 with (46)-(47) as corrected in READING.md
@@ -705,12 +739,15 @@ def model_stage(s, t, dt, w, ix, fp, R, C):
     kind = ix[I_DZKIND]
     hump = ix[F_HUMP]
     nh = ix[I_NHUMP]
+    sat, eff, cmd = ix[I_SAT], ix[F_EFF], ix[F_CMD]
     for i in range(n):
         if ix[I_MODE] == MODE_PD:
             # PD + gravity: tau = G - Kp e1 - Kd (dq - dq_d)
             acc = R[i] - fp[k1 + i] * w[oe1 + i]
             for j in range(n):
                 acc -= fp[k2 + i * n + j] * (w[odq + j] - w[odqd + j])
+            if sat == 1:
+                acc = min(max(acc, fp[cmd + i]), fp[cmd + n + i])
             w[otau + i] = acc
         else:
             # eq. (25) without Delta tau: the wanted D(tau)
@@ -720,6 +757,8 @@ def model_stage(s, t, dt, w, ix, fp, R, C):
             if ix[I_FFDIS] == 1:
                 acc += disturbance_known(fp, ix, ts, i, n)  # the noise is never known
             acc += fp[damp + i] * w[odq + i]  # the model includes the plant's viscous damping
+            if sat == 1:  # never ask for more than the joint can receive
+                acc = min(max(acc, -fp[eff + i]), fp[eff + i])
             # the model-based law knows D and commands tau = D^-1(u) (READING.md)
             humps = fp[hump + i * nh * 3 : hump + (i + 1) * nh * 3].reshape((nh, 3))
             w[otau + i] = dz_inverse(

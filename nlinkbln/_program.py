@@ -18,11 +18,13 @@ class Program:
         self.ix[K.I_N], self.ix[K.I_NQ], self.ix[K.I_NZ] = n, nq, nz
         self._fp: list[np.ndarray] = []
         self._len = 0
+        self.filled: set[int] = set()
 
     def put(self, slot: int, values: Any) -> None:
         """Append values to fp and store their offset in ix[slot]."""
         a = np.ascontiguousarray(values, dtype=float).ravel()
         self.ix[slot] = self._len
+        self.filled.add(slot)
         self._fp.append(a)
         self._len += a.size
 

@@ -72,8 +72,8 @@ def run_bench(
 
 
 #: RK4 steps and adaptive tolerances tried, coarsest first, to meet the accuracy target.
-RK4_STEPS = (1e-3, 5e-4, 2.5e-4, 1e-4, 5e-5, 2.5e-5, 1e-5)
-RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+RK4_STEPS = (1e-3, 5e-4, 2.5e-4, 1e-4, 5e-5, 2.5e-5, 1e-5, 5e-6)
+RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)
 
 
 def run_integrator_bench(
@@ -85,13 +85,14 @@ def run_integrator_bench(
 ) -> list[dict[str, Any]]:
     """Wall time per simulated second of RK4 and of the adaptive integrator at equal accuracy.
 
-    For each case a tight reference run (adaptive, rtol 1e-10, atol 1e-12) gives max_t |e1_i|
-    per joint. RK4 takes the longest step of :data:`RK4_STEPS`, and the adaptive integrator
-    the loosest rtol of :data:`RTOLS` (atol = rtol / 100), whose max |e1_i| are within
-    ``target`` times b of the reference on every joint; each is then timed ``repeats`` times
-    (median). The maximum of |e1| is the reproduction's figure; pointwise agreement is shown
-    too (``rk4_dev_over_b``, ``adaptive_dev_over_b``: max_t |e1 - e1_ref| / b), but the
-    output-feedback loop's 200 Hz chatter makes it dt-sensitive (see the tests).
+    For each case a tight reference run (adaptive, rtol 1e-10, atol 1e-12) gives e1(t). RK4
+    takes the longest step of :data:`RK4_STEPS`, and the adaptive integrator the loosest rtol
+    of :data:`RTOLS` (atol = rtol / 100), whose e1 stays within ``target`` times b of the
+    reference at every record and on every joint (``*_dev_over_b``); each is then timed
+    ``repeats`` times (median). The gap in max_t |e1_i|, the reproduction's figure, is shown
+    too (``*_maxe1_gap_over_b``). The paper's output-feedback loop chatters at 200 Hz with a
+    phase that any perturbation moves (see the tests), so pointwise it meets the target only
+    at fine settings, if at all: ``met`` says so.
 
     Returns:
         One dict per case: ``robot``, ``controller``, ``n``, ``rk4_dt``, ``rk4_s_per_sim_s``,
@@ -132,7 +133,7 @@ def run_integrator_bench(
                     r = simulate(plant, ctrl, ref, duration=duration, **make(v))
                 except Exception:  # e.g. an RK4 step too long for the observer
                     continue
-                if r.status == tight.status and gap(r)[0] <= target:
+                if r.status == tight.status and gap(r)[1] <= target:
                     chosen = v
                     break
             if chosen is None:

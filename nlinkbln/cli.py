@@ -105,6 +105,11 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--k2", type=_per_joint_list, metavar="K", help="K2 = diag(K) (PD: kd)")
     s.add_argument("--deadzone", choices=["paper", "linear", "none"], help="input deadzone")
     s.add_argument("--disturbance", choices=["paper", "none"], help="external disturbance")
+    s.add_argument(
+        "--no-saturation",
+        action="store_true",
+        help="do not clip the torque each joint receives at its URDF effort limit (on by default)",
+    )
     s.add_argument("--duration", type=float, metavar="T", help="simulated time [s]")
     s.add_argument(
         "--integrator",
@@ -224,6 +229,8 @@ def _experiment(args: argparse.Namespace) -> Any:
         exp = dataclasses.replace(
             exp, disturbance=Disturbance.paper() if args.disturbance == "paper" else Disturbance.none()
         )
+    if args.no_saturation:
+        exp = dataclasses.replace(exp, saturation=False)
     for name in ("duration", "integrator", "dt", "rtol", "atol", "q0"):
         if getattr(args, name) is not None:
             exp = dataclasses.replace(exp, **{name: getattr(args, name)})
@@ -403,7 +410,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 )
             print(
                 "(wall seconds per simulated second, median of 3 runs of 1 s, each integrator at its coarsest setting "
-                "whose max |e1| per joint is within 1e-3 b of an rtol = 1e-10 reference)"
+                "whose e1 stays within 1e-3 b of an rtol = 1e-10 reference at every 1 ms record)"
             )
     if args.json:
         print(json.dumps(out, indent=2))

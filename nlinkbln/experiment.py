@@ -46,6 +46,7 @@ _TOP_KEYS = (
     "deadzone",
     "disturbance",
     "damping",
+    "saturation",
     "reference",
     "notes",
 )
@@ -59,7 +60,7 @@ class Experiment:
         robot: Built-in name, example-robot-data name, or URDF path.
         locked_joints: Joints frozen (names, or name -> position).
         controller: A controller object.
-        deadzone, disturbance, damping: The plant (see :class:`~nlinkbln.plant.Plant`).
+        deadzone, disturbance, damping, saturation: The plant (see :class:`~nlinkbln.plant.Plant`).
         reference: The desired trajectory.
         duration: Simulated time [s].
         integrator: ``"adaptive"`` (error-controlled Dormand-Prince 5(4), the default) or
@@ -79,6 +80,7 @@ class Experiment:
     deadzone: Deadzone = field(default_factory=NonlinearDeadzone)
     disturbance: Disturbance = field(default_factory=Disturbance.paper)
     damping: Any = True
+    saturation: bool = True
     reference: Reference = field(default_factory=Sinusoid.paper)
     duration: float = 20.0
     integrator: str = "adaptive"
@@ -164,7 +166,13 @@ class Experiment:
     def build(self, robot: RobotModel | None = None) -> tuple[Plant, Controller, Reference]:
         """(plant, controller, reference), validated against the robot's joint count."""
         robot = robot or self.load_robot()
-        plant = Plant(robot, deadzone=self.deadzone, disturbance=self.disturbance, damping=self.damping)
+        plant = Plant(
+            robot,
+            deadzone=self.deadzone,
+            disturbance=self.disturbance,
+            damping=self.damping,
+            saturation=self.saturation,
+        )
         from .simulate import validate_run
 
         validate_run(
@@ -214,7 +222,7 @@ class Experiment:
             new: Controller = PDGravity(barrier=Quadratic(old.barrier.b))
         else:
             # PD's barrier only reports; the BLF controllers start constrained
-            kw = {"barrier": LogBarrier(old.barrier.b) if isinstance(old, PDGravity) else old.barrier}
+            kw = {"barrier": old.barrier.as_kind(True) if isinstance(old, PDGravity) else old.barrier}
             if not isinstance(old, PDGravity):
                 kw.update(k1=old.k1, K2=old.K2)  # type: ignore[attr-defined]
             if issubclass(cls, StateFeedback) and isinstance(old, StateFeedback):
@@ -242,7 +250,7 @@ class Experiment:
         want = c.constrained if constrained is None else constrained
         if isinstance(c, PDGravity):
             want = False
-        return dataclasses.replace(self, controller=c.with_barrier(LogBarrier(bb) if want else Quadratic(bb)))
+        return dataclasses.replace(self, controller=c.with_barrier(c.barrier.as_kind(want, bb)))
 
     # --------------------------------------------------------------- TOML
     def to_plain(self) -> dict[str, Any]:
@@ -314,6 +322,7 @@ class Experiment:
             deadzone=from_plain(plant["deadzone"], where="result.config.plant.deadzone"),
             disturbance=from_plain(plant["disturbance"], where="result.config.plant.disturbance"),
             damping=plant.get("damping", True),
+            saturation=plant.get("saturation", False),
             reference=from_plain(ref, where="result.config.reference"),
             duration=cfg["duration"],
             integrator=cfg.get("integrator", "rk4"),

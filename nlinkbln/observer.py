@@ -37,15 +37,26 @@ class HighGainObserver:
         dq0_estimate: An initial estimate of q'(0) [rad/s or m/s] per joint (one value or n),
             which sets pi_2(0) = eps * dq0_estimate. None (default): pi_2(0) = 0, since output
             feedback measures q only and cannot start from the true velocity.
+        velocity_bound: V_i [rad/s or m/s] per joint (one value or n): the controller uses
+            sat(pi_2 / eps) in [-V_i, V_i], the standard remedy against the observer's peaking
+            (Esfandiari and Khalil 1992; Khalil 2017): outside the set where the reference and
+            the bound keep q', the estimate cannot drive the actuators. None (default, the
+            paper): no saturation.
     """
 
     eps: float = 0.0005
     lam: Any = (4.0,)
     dq0_estimate: Any = None
+    velocity_bound: Any = None
 
     def __post_init__(self) -> None:
         positive_scalar("observer eps", self.eps)
         object.__setattr__(self, "lam", as_tuple(np.atleast_1d(np.asarray(self.lam, dtype=float))))
+        if self.velocity_bound is not None:
+            vb = np.asarray(self.velocity_bound, dtype=float)
+            if np.any(~(vb > 0)):
+                raise ConfigurationError(f"observer velocity_bound must be > 0, got {self.velocity_bound!r}")
+            object.__setattr__(self, "velocity_bound", as_tuple(self.velocity_bound))
         if self.dq0_estimate is not None:
             finite("observer dq0_estimate", self.dq0_estimate)
             object.__setattr__(self, "dq0_estimate", as_tuple(self.dq0_estimate))

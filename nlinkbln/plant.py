@@ -28,17 +28,24 @@ class Plant:
     dq = 0 and the paper's model has none). The paper arm has no damping, so eq. (1) is
     simulated exactly.
 
+    Actuators: with ``saturation`` (the default) each joint receives at most its URDF effort
+    limit, sat(D(tau)) = clip(D(tau), -effort, effort); a joint whose effort is 0 or missing
+    has no limit (:attr:`unlimited_joints`). The controllers are told the limits too: they
+    never command more than the joint can receive (see :meth:`command_limits`).
+
     Attributes:
         robot: The :class:`RobotModel`.
         deadzone: The input nonlinearity D (default: the paper's).
         disturbance: f_dis (default: the paper's).
         damping: True (the URDF's), False (none) or one value per joint [N m s/rad].
+        saturation: Clip the received torque at the effort limits (default True).
     """
 
     robot: RobotModel
     deadzone: Deadzone = field(default_factory=NonlinearDeadzone)
     disturbance: Disturbance = field(default_factory=Disturbance.paper)
     damping: Any = True
+    saturation: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.deadzone, Deadzone):
@@ -54,9 +61,38 @@ class Plant:
             self.damping_vector = np.zeros(n)
         else:
             self.damping_vector = per_joint("damping", self.damping, n, nonneg=True)
+        if not isinstance(self.saturation, bool):
+            raise ConfigurationError(f"saturation must be true or false, got {self.saturation!r}")
         # validate per-joint lengths now, not in the loop
         self.deadzone.params(n)
         self.disturbance.params(n)
+        eff = np.asarray(self.robot.effort_limits, dtype=float)
+        self.effort_vector = np.where(np.isfinite(eff) & (eff > 0), eff, np.inf)
+
+    @property
+    def unlimited_joints(self) -> list[str]:
+        """Joints whose URDF effort is 0 or missing: no limit is applied to them."""
+        return [name for name, e in zip(self.robot.joint_names, self.effort_vector, strict=True) if not np.isfinite(e)]
+
+    def received_limits(self) -> np.ndarray:
+        """The largest |torque| each joint receives (n,): the effort limit with saturation, else inf."""
+        return self.effort_vector.copy() if self.saturation else np.full(self.n, np.inf)
+
+    def command_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(tau_lo, tau_hi) (n,): the command range whose D(tau) the joints can receive.
+
+        tau_hi = D^-1(effort) and tau_lo = D^-1(-effort) (the smallest-magnitude preimages),
+        +-inf without a limit or without saturation.
+        """
+        lim = self.received_limits()
+        finite = np.isfinite(lim)
+        hi = np.full(self.n, np.inf)
+        lo = np.full(self.n, -np.inf)
+        if np.any(finite):
+            safe = np.where(finite, lim, 1.0)
+            hi = np.where(finite, self.deadzone.inverse(safe), np.inf)
+            lo = np.where(finite, self.deadzone.inverse(-safe), -np.inf)
+        return lo, hi
 
     @property
     def n(self) -> int:
@@ -81,4 +117,6 @@ class Plant:
             "deadzone": to_plain(self.deadzone),
             "disturbance": to_plain(self.disturbance),
             "damping": damping,
+            "saturation": self.saturation,
+            "effort_limits": [float(e) if np.isfinite(e) else None for e in self.effort_vector],
         }

@@ -65,7 +65,8 @@ class SimulationResult:
 
     Arrays have one row per sample: ``t`` (m,) [s]; ``q``, ``dq``, ``qd``, ``dqd`` (m, n);
     ``e1 = q - q_d``, ``e2 = x2 - alpha`` (with the observer's x2 for output feedback);
-    ``tau`` the commanded torque, ``dtau`` = D(tau) the torque after the deadzone, ``fdis``
+    ``tau`` the commanded torque, ``dtau`` the torque the joint receives (after the deadzone and the
+    effort limit, sat(D(tau))), ``fdis``
     the disturbance, ``dq_hat`` the velocity the controller used (the observer estimate for
     output feedback, dq otherwise); ``weight_norms`` (m, k) the Frobenius norms of the
     networks' weights, named by ``weight_names``.
@@ -146,6 +147,25 @@ class SimulationResult:
         """max_t |tau_i| per joint (n,) [N m]."""
         return np.abs(self.tau).max(axis=0)
 
+    def effort_limits(self) -> np.ndarray:
+        """The effort limit each joint was run with (n,) [N m or N]; inf where none (or saturation off)."""
+        plant = self.config.get("plant", {})
+        lims = plant.get("effort_limits") or [None] * self.n
+        if not plant.get("saturation", False):
+            lims = [None] * self.n
+        return np.array([np.inf if v is None else float(v) for v in lims])
+
+    def effort_limits_or_none(self) -> list[float | None]:
+        """:meth:`effort_limits` for JSON: None where a joint had no limit."""
+        return [None if not np.isfinite(v) else float(v) for v in self.effort_limits()]
+
+    def saturated_fraction(self) -> np.ndarray:
+        """Per joint, the fraction of samples at which the received torque sat at its limit (n,)."""
+        if self.t.size == 0:
+            return np.zeros(self.n)
+        lim = self.effort_limits()
+        return np.mean(np.abs(self.dtau) >= lim * (1 - 1e-9), axis=0)
+
     def control_energy(self) -> np.ndarray:
         """integral tau_i^2 dt per joint (n,) [N^2 m^2 s] (trapezoid on the samples)."""
         if self.t.size < 2:
@@ -174,6 +194,9 @@ class SimulationResult:
             "first_violation_time": fv,
             "min_barrier_margin": self.min_barrier_margin().tolist(),
             "max_abs_tau": self.max_abs_tau().tolist(),
+            "max_abs_dtau": np.abs(self.dtau).max(axis=0).tolist() if self.t.size else [0.0] * self.n,
+            "effort_limit": self.effort_limits_or_none(),
+            "saturated_fraction": self.saturated_fraction().tolist(),
             "control_energy": self.control_energy().tolist(),
             "duration": self.config.get("duration"),
             "dt": self.config.get("dt"),

@@ -29,7 +29,7 @@ DIVERGENCE_Q = K.DIVERGENCE_Q
 #: The integrators of :func:`simulate`.
 INTEGRATORS = ("adaptive", "rk4")
 #: Default tolerances of the adaptive integrator, and its smallest step [s].
-DEFAULT_RTOL, DEFAULT_ATOL, MIN_STEP = 1e-6, 1e-8, 1e-9
+DEFAULT_RTOL, DEFAULT_ATOL, MIN_STEP, MAX_STEPS = 1e-6, 1e-8, 1e-9, 4_000_000
 #: Dormand-Prince 5(4)'s stability limit on the negative real axis (|h lambda|).
 DOPRI5_STABILITY = 3.3
 
@@ -54,6 +54,13 @@ def build_program(
     prog.put(K.F_NOISE, noise if noise.size else np.zeros(1))
     prog.put(K.F_NOISEDT, [plant.disturbance.noise_dt])
     prog.put(K.F_DAMP, plant.damping_vector)
+    prog.ix[K.I_SAT] = 1 if plant.saturation and np.any(np.isfinite(plant.effort_vector)) else 0
+    prog.put(K.F_EFF, plant.received_limits())
+    prog.put(K.F_CMD, np.concatenate(plant.command_limits()))
+    if K.F_KAPPA not in prog.filled:
+        prog.put(K.F_KAPPA, np.ones(n))
+    if K.F_VMAX not in prog.filled:
+        prog.put(K.F_VMAX, np.full(n, np.inf))
     table = reference.table(n)
     prog.ix[K.I_REFKIND] = reference.kind
     prog.ix[K.I_NREF] = table.shape[0]
@@ -219,6 +226,7 @@ def simulate(
     rtol: float = DEFAULT_RTOL,
     atol: float = DEFAULT_ATOL,
     min_step: float = MIN_STEP,
+    max_steps: int = MAX_STEPS,
     q0: Any = None,
     dq0: Any = None,
     record_every: int | None = None,
@@ -256,6 +264,9 @@ def simulate(
         dt: RK4's step, or the adaptive integrator's first step [s], > 0.
         rtol, atol: Relative and absolute tolerances of the adaptive integrator.
         min_step: The adaptive integrator's smallest step [s].
+        max_steps: The adaptive integrator's largest number of steps, accepted and rejected
+            (a run that needs more ends with ``"step_too_small"``, naming the state that limits
+            the step, instead of running for hours).
         q0: Initial joint positions (default: q_d(0)).
         dq0: Initial joint velocities (default: 0, as in the paper).
         record_every: Keep every k-th RK4 step; adaptive: a sample every k dt seconds
@@ -290,6 +301,8 @@ def simulate(
         integrator=integrator,
     )
     rtol, atol, min_step = (positive_scalar(k, v) for k, v in (("rtol", rtol), ("atol", atol), ("min_step", min_step)))
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+        raise ConfigurationError(f"max_steps must be a whole number >= 1, got {max_steps!r}")
     if stop_on_violation is False and controller.constrained:
         raise ConfigurationError(
             "stop_on_violation=False needs an unconstrained controller: the log barrier is undefined at "
@@ -318,7 +331,7 @@ def simulate(
         record_dt = record_every * dt
         rec = _Recorder(int(math.ceil(duration / record_dt - 1e-9)) + 2, n, nz, controller)
         hmax = max_step(plant, controller, reference, record_dt)
-        status, t_stop, message = loop.run_adaptive(record_dt, hmax, rtol, atol, min_step, rec)
+        status, t_stop, message = loop.run_adaptive(record_dt, hmax, rtol, atol, min_step, int(max_steps), rec)
     wall = time.perf_counter() - t_start
 
     config = {
@@ -657,7 +670,7 @@ class _Loop:
 
     # -------------------------------------------------------------- adaptive
     def run_adaptive(
-        self, record_dt: float, hmax: float, rtol: float, atol: float, hmin: float, rec: _Recorder
+        self, record_dt: float, hmax: float, rtol: float, atol: float, hmin: float, max_steps: int, rec: _Recorder
     ) -> tuple[str, float, str]:
         """Dormand-Prince 5(4) with rejection at the barrier and steps landing on the record times."""
         w, ix, stage = self.w, self.ix, self.stage
@@ -678,8 +691,20 @@ class _Loop:
         err_old = 1e-4
         last_reject = False
         status, message = "completed", ""
+        comp = 0
         try:
             while t < duration * (1 - 1e-12):
+                if self.accepted + self.rejected >= max_steps:
+                    rec.add(t, w, ix)
+                    return (
+                        "step_too_small",
+                        t,
+                        (
+                            f"after {max_steps} steps the run reached only t = {t:.6g} s (mean step "
+                            f"{t / max(self.accepted, 1):.3g} s); the step is limited by {self._component_joint(comp)}: "
+                            "raise rtol/atol or look at that joint's gains, limits and inertia"
+                        ),
+                    )
                 t_break = min(t_rec, duration)
                 if noise:
                     t_break = min(t_break, (math.floor(t / noise + 1e-9) + 1) * noise)

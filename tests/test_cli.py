@@ -344,7 +344,7 @@ def test_summary_records_gains_bound_integrator(tmp_path: Path, capsys: pytest.C
 def test_early_end_exits_3_with_the_status(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Issue 11: a run that ends early says why on one line and exits 3; its result is kept."""
     code, _, err = run(
-        capsys, "simulate", "--integrator", "rk4", "--bound", "0.0003", "--duration", "0.2",
+        capsys, "simulate", "--integrator", "rk4", "--bound", "0.0003", "--duration", "0.2", "--no-saturation",
         "--out", str(tmp_path), "--quiet", "--no-plots",
     )  # fmt: skip
     assert code == 3
@@ -352,7 +352,7 @@ def test_early_end_exits_3_with_the_status(tmp_path: Path, capsys: pytest.Captur
     assert last.startswith("nlinkbln: step_failed: the step from t = ") and "adaptive" in last
     assert nb.SimulationResult.load(tmp_path / "result.npz").status == "step_failed"
     code, _, err = run(
-        capsys, "simulate", "--integrator", "adaptive", "--bound", "0.0003", "--duration", "0.05",
+        capsys, "simulate", "--integrator", "adaptive", "--bound", "0.0003", "--duration", "0.05", "--no-saturation",
         "--out", str(tmp_path / "a"), "--quiet", "--no-plots",
     )  # fmt: skip
     assert code == 0, err

@@ -16,7 +16,8 @@ B = 0.005
 
 @pytest.fixture(scope="module")
 def plant(paper_robot: nb.RobotModel) -> nb.Plant:
-    return nb.Plant(paper_robot)
+    # the laws as the paper writes them: no actuator limit clips the command (see test_plant.py)
+    return nb.Plant(paper_robot, saturation=False)
 
 
 @pytest.fixture(scope="module")
@@ -54,6 +55,7 @@ def test_model_based_deadzone_inverse_delivers_the_wanted_torque(short_runs: dic
 
 def test_barrier_term_grows_without_bound_near_b(plant: nb.Plant) -> None:
     ctrl = nb.StateFeedback()
+    limited = nb.Plant(plant.robot)  # the URDF's effort limits
     qd, dqd, _ = nb.Sinusoid.paper()(0.3, 2)
     terms = []
     for e in (0.001, 0.004, 0.0049, 0.00499, 0.004999):
@@ -64,6 +66,12 @@ def test_barrier_term_grows_without_bound_near_b(plant: nb.Plant) -> None:
         terms.append(abs(out["tau"][0]))
     assert all(a < b for a, b in zip(terms, terms[1:], strict=False))
     assert terms[-1] > 4e5  # 0.004999 / (0.005^2 - 0.004999^2) = 5.0e5
+    # with the URDF's 500 N m effort limit the command stops at D^-1(500) and the joint gets 500
+    out = nb.evaluate(limited, ctrl, t=0.3, q=qd + [0.004999, 0.0], dq=dqd)
+    lo, hi = (v[0] for v in limited.command_limits())
+    np.testing.assert_allclose(nb.NonlinearDeadzone()(np.array([lo, hi])), [-500.0, 500.0], rtol=1e-9)
+    assert out["tau"][0] == lo  # e1 > 0 asks for a negative torque: the left branch's limit
+    assert abs(out["dtau"][0]) == pytest.approx(500.0, rel=1e-9)
     # the quadratic barrier of the unconstrained variant is just e1
     out = nb.evaluate(plant, ctrl.unconstrained(), t=0.3, q=qd + [0.004999, 0.0], dq=dqd)
     assert out["barrier"][0] == pytest.approx(0.004999)

@@ -80,6 +80,7 @@ def test_save_load_round_trip(plant: nb.Plant, tmp_path: Path) -> None:
 def test_a_stage_outside_the_barrier_is_a_step_failure_not_a_violation(plant: nb.Plant) -> None:
     """Issue 11: RK4 at 1e-4 with b = 0.0003 used to say constraint_violated with |e1| < 0.1 b."""
     ctrl = nb.StateFeedback(barrier=nb.LogBarrier(0.0003))
+    plant = nb.Plant(plant.robot, saturation=False)  # with the 500 N m limit the command stays tame
     r = nb.simulate(plant, ctrl, duration=1.0, integrator="rk4", record_every=1)
     assert r.status == "step_failed" and 0 < r.t_end < 1.0
     assert "outside the barrier" in r.message and "joint" in r.message
@@ -106,6 +107,7 @@ def test_unconstrained_runs_on_unless_asked_to_stop(plant: nb.Plant) -> None:
 def test_divergence_is_reported(plant: nb.Plant) -> None:
     ctrl = nb.PDGravity(kp=1e7, kd=1e4)
     ref = nb.Sinusoid(amplitude=0.3, frequency=5.0)
+    plant = nb.Plant(plant.robot, saturation=False)  # unlimited torque: RK4 at 1e-3 s blows up
     r = nb.simulate(plant, ctrl, ref, duration=0.5, integrator="rk4", dt=1e-3, dq0=[1.0, 1.0])
     assert r.status == "diverged" and r.t_end < 0.5
     assert "diverged" in r.message
@@ -279,6 +281,13 @@ def test_step_too_small_names_the_limiting_state(plant: nb.Plant) -> None:
     assert r.status == "step_too_small" and r.t_end < 0.2
     assert "below 1e-06 s" in r.message and "joint" in r.message and "rtol" in r.message
     assert np.all(np.isfinite(r.q)) and r.t[-1] <= r.t_end
+
+
+def test_max_steps_ends_a_run_that_would_take_hours(plant: nb.Plant) -> None:
+    r = nb.simulate(plant, nb.StateFeedback(), duration=1.0, max_steps=50)
+    assert r.status == "step_too_small" and r.steps + r.rejected_steps == 50
+    assert "after 50 steps the run reached only t = " in r.message and "joint" in r.message
+    assert r.t[-1] == pytest.approx(r.t_end) and r.t_end < 1.0
 
 
 def test_adaptive_settings_are_checked(plant: nb.Plant) -> None:

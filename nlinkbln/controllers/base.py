@@ -51,7 +51,7 @@ class Controller:
 
     def unconstrained(self) -> Controller:
         """The same controller with the quadratic V1 = 1/2 e1^T e1 (b kept for reporting)."""
-        return dataclasses.replace(self, barrier=Quadratic(self.barrier.b))  # type: ignore[type-var]
+        return dataclasses.replace(self, barrier=self.barrier.as_kind(False))  # type: ignore[type-var]
 
     def with_barrier(self, barrier: LogBarrier | Quadratic) -> Controller:
         """A copy with another barrier."""
@@ -96,6 +96,7 @@ class Controller:
         prog.put(K.F_K1, k1v)
         prog.put(K.F_K2, K2m)
         prog.put(K.F_B, self.barrier.bound(n))
+        prog.put(K.F_KAPPA, self.barrier.weights(n))
         prog.ix[K.I_CONSTR] = 1 if self.constrained else 0
         prog.ix[K.I_MODE] = self.mode
         lam_min = float(np.linalg.eigvalsh(K2m).min())

@@ -236,6 +236,10 @@ class OutputFeedback(StateFeedback):
         prog.ix[K.I_OBSR] = self.observer.order
         prog.put(K.F_EPS, [self.observer.eps])
         prog.put(K.F_LAM, np.asarray(self.observer.lam, dtype=float))
+        vb = self.observer.velocity_bound
+        prog.put(
+            K.F_VMAX, np.full(plant.n, np.inf) if vb is None else per_joint("observer velocity_bound", vb, plant.n)
+        )
 
 
 def _factorisation(c: np.ndarray, eta2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
