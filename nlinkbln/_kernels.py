@@ -80,11 +80,12 @@ from numba import njit
     F_CMD,
     F_KAPPA,
     F_VMAX,
-) = range(23, 56)
+    F_E2G,
+) = range(23, 57)
 # offsets into w
-W_Y0, W_YS, W_K, W_QP, W_U, W_TAUH, W_AUX, W_REF, W_S, W_X, W_T = range(56, 67)
-I_QMAP = 67  # 2n ints from here: idx_q of each joint, then 1 if continuous
-IX_SIZE = 67
+W_Y0, W_YS, W_K, W_QP, W_U, W_TAUH, W_AUX, W_REF, W_S, W_X, W_T = range(57, 68)
+I_QMAP = 68  # 2n ints from here: idx_q of each joint, then 1 if continuous
+IX_SIZE = 68
 
 # AUX rows (each n long): what a record holds besides the state
 A_TAU, A_DTAU, A_E1, A_E2, A_QD, A_DQD, A_X2, A_FDIS, A_BAR = range(9)
@@ -673,12 +674,13 @@ def rbf_stage(s, t, dt, w, ix, fp, ddq_prev):
 
     otau, oe2, obar = _row(ix, A_TAU), _row(ix, A_E2), _row(ix, A_BAR)
     onn1, onn2 = _row(ix, T_NN1), _row(ix, T_NN2)
-    k2 = ix[F_K2]
+    k2, e2g = ix[F_K2], ix[F_E2G]
     for i in range(n):
         acc = 0.0
         for j in range(n):
             acc += fp[k2 + i * n + j] * w[oe2 + j]
-        w[otau + i] = -acc - w[oe2 + i] - w[obar + i] + w[onn1 + i] + w[onn2 + i]  # eq. (28) / (54)
+        # eq. (28) / (54); the -e2 term weighted per joint (paper: 1)
+        w[otau + i] = -acc - fp[e2g + i] * w[oe2 + i] - w[obar + i] + w[onn1 + i] + w[onn2 + i]
     if ix[I_SAT] == 1:
         _limit_command(fp, ix, w, otau, oz, ozd, N1, N2)
 

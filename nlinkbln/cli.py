@@ -121,6 +121,13 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--atol", type=float, help="absolute tolerance of the adaptive integrator (default 1e-8)")
     s.add_argument("--q0", type=_per_joint_list, metavar="Q1,Q2,...", help="initial joint positions")
     s.add_argument("--lock", action="append", default=None, metavar="JOINT", help="freeze a joint (repeatable)")
+    s.add_argument(
+        "--unlock",
+        action="append",
+        default=None,
+        metavar="JOINT",
+        help="keep a gripper/finger joint free that example-robot-data arms lock by default (repeatable)",
+    )
     s.add_argument("--config", type=Path, metavar="FILE", help="experiment TOML; the flags above override it")
     s.add_argument("--print-config", action="store_true", help="print the resolved configuration as TOML and exit")
     s.add_argument("--out", type=Path, metavar="DIR", help="output folder (required unless --print-config)")
@@ -147,6 +154,7 @@ def _parser() -> argparse.ArgumentParser:
     i = add("info", "print a robot's joints: types, limits, masses")
     i.add_argument("spec", metavar="SPEC", help="built-in name, example-robot-data name or URDF path")
     i.add_argument("--lock", action="append", default=None, metavar="JOINT", help="freeze a joint (repeatable)")
+    i.add_argument("--unlock", action="append", default=None, metavar="JOINT", help="keep a default-locked joint free")
 
     b = add("bench", "time the simulator: us per RK4 step, and RK4 vs adaptive at equal accuracy")
     b.add_argument("--json", action="store_true", help="print a JSON list")
@@ -206,14 +214,18 @@ def _experiment(args: argparse.Namespace) -> Any:
         exp = Experiment.from_toml(args.config.read_text(), where=str(args.config))
         if args.robot is not None:
             exp = dataclasses.replace(exp, robot=args.robot)
-        if args.lock is not None:
-            exp = dataclasses.replace(exp, locked_joints=tuple(args.lock))
+        if args.lock is not None or args.unlock is not None:
+            locked = exp.locked_joints
+            names = list(locked) if isinstance(locked, dict) else list(locked)
+            names = [j for j in names if j not in set(args.unlock or ())] + list(args.lock or ())
+            exp = dataclasses.replace(exp, locked_joints=tuple(dict.fromkeys(names)))
         if args.controller is not None:
             exp = exp.with_controller_kind(args.controller)
     else:
         exp = Experiment.for_robot(
             args.robot or "paper-2dof",
-            locked_joints=tuple(args.lock or ()),
+            also_locked=tuple(args.lock or ()),
+            unlocked=tuple(args.unlock or ()),
             controller=args.controller or "state-feedback",
         )
     if args.k1 is not None or args.k2 is not None:
@@ -363,8 +375,10 @@ def cmd_robots(args: argparse.Namespace) -> int:
     for name in BUILTIN_ROBOTS:
         print(f"  {name}")
     print("example-robot-data (fixed base; some have planar or mimic joints nlinkbln refuses):")
+    from .robot import EXAMPLE_ROBOT_NOTES
+
     for name in example_robot_names():
-        print(f"  {name}")
+        print(f"  {name}" + (f"  ({EXAMPLE_ROBOT_NOTES[name]})" if name in EXAMPLE_ROBOT_NOTES else ""))
     print("or any URDF path: nlinkbln info path/to/robot.urdf")
     return 0
 
@@ -373,7 +387,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     """``nlinkbln info``."""
     from .robot import load_robot
 
-    print(load_robot(args.spec, locked_joints=tuple(args.lock or ())).describe())
+    print(load_robot(args.spec, also_locked=tuple(args.lock or ()), unlocked=tuple(args.unlock or ())).describe())
     return 0
 
 

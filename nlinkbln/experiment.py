@@ -23,6 +23,7 @@ from .controllers.base import Controller
 from .deadzone import Deadzone, LinearDeadzone, NonlinearDeadzone
 from .disturbance import Disturbance
 from .exceptions import ConfigurationError
+from .observer import HighGainObserver
 from .plant import Plant
 from .rbf import RBFNetwork
 from .robot import RobotModel, load_robot
@@ -112,11 +113,24 @@ class Experiment:
 
     # ------------------------------------------------------------- defaults
     @classmethod
-    def for_robot(cls, spec: str, *, locked_joints: Any = (), controller: str = "state-feedback") -> Experiment:
-        """The paper's settings for ``paper-2dof``; :func:`generic_defaults` for any other robot."""
+    def for_robot(
+        cls,
+        spec: str,
+        *,
+        locked_joints: Any = None,
+        also_locked: Any = (),
+        unlocked: Any = (),
+        controller: str = "state-feedback",
+    ) -> Experiment:
+        """The paper's settings for ``paper-2dof``; :func:`generic_defaults` for any other robot.
+
+        ``locked_joints``, ``also_locked`` and ``unlocked`` are as for
+        :func:`~nlinkbln.robot.load_robot` (by default example-robot-data arms lock their
+        gripper and finger joints).
+        """
         if controller not in CONTROLLERS:
             raise ConfigurationError(f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}")
-        if spec == "paper-2dof" and not locked_joints:
+        if spec == "paper-2dof" and not locked_joints and not also_locked:
             from .paper import INTEGRATOR
 
             ctrl = _paper_controller(controller)
@@ -126,7 +140,7 @@ class Experiment:
                 integrator=INTEGRATOR,
                 notes="paper-2dof: the paper's Section IV settings, integrated as the reproduction is (RK4, dt = 1e-4)",
             )
-        robot = load_robot(spec, locked_joints=locked_joints)
+        robot = load_robot(spec, locked_joints=locked_joints, also_locked=also_locked, unlocked=unlocked)
         return generic_defaults(robot, controller=controller)
 
     def describe(self) -> str:
@@ -375,26 +389,50 @@ def _paper_controller(kind: str) -> Controller:
     return paper_controller(kind)
 
 
-def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -> Experiment:
-    """Defaults for a robot other than the paper arm.
+#: Closed-loop bandwidth of the generic design [rad/s]: its floor and its ceiling.
+OMEGA_MIN, OMEGA_MAX = 10.0, 60.0
+#: The generic bound b [rad or m] and the share of it the gravity load may use before the
+#: networks have learned it.
+GENERIC_BOUND, GRAVITY_SHARE = 0.05, 0.25
 
-    * Reference: per-joint sinusoids of amplitude min(0.1, 10 % of the joint range) [rad or m]
-      at 0.5 rad/s around a nominal pose (0 where 0 is inside the limits, else mid-range),
-      phases staggered so the joints do not move in lockstep; q(0) on the reference.
-    * Bound: b = 0.05 on every joint (rad or m). The paper's 0.005 with its gain-free barrier
-      is a stiffness 1/b^2 = 4e4 N m/rad, which a light wrist joint (inertia ~1e-3 kg m^2)
-      cannot be integrated at with dt = 1e-4; 0.05 gives 400 N m/rad.
-    * Gains: k1 = 5, K2 = 5 I as in the paper (above the proof's conditions (40), (77)).
-    * Networks: the paper's per-joint 16-node grids at the corners of [-s, s]^4, where s is
-      each input's range over the joints (|nominal| + A for q, A w + b for q' and alpha,
-      the torque that holds the nominal pose for tau); inputs are divided by s and eta = 4.
-      Gamma = 5000 and sigma = 0.002: the robot starts with W = 0 and must not fall through
-      the bound while the networks learn its gravity (with the paper's Gamma = 100 and
-      sigma = 0.02, UR5's shoulder reaches |e1| = 0.049 of b = 0.05 and keeps an RMS error
-      of 0.016 rad; with these, 0.0019 and 0.0014).
-    * Plant: a linear deadzone with breakpoints at +-2 % of each joint's effort limit (or
-      +-0.5 N m without limits), the paper's disturbance scaled to 2 % of the effort
-      limit, and the URDF damping.
+
+def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -> Experiment:
+    """Defaults for a robot other than the paper arm, derived from the robot's own numbers.
+
+    The paper's law has unit weights: its barrier term e1/(b^2 - e1^2) is a spring of
+    stiffness 1/b^2 whatever the joint moves, which is 6e4 rad/s on a 1e-5 kg m^2 wrist and
+    next to nothing on a UR10 shoulder. The BLF proof holds for any positive gains, so the
+    generic design gives every joint the same closed-loop bandwidth omega and the same
+    barrier margin, by writing the gains in acceleration units times each joint's effective
+    inertia m_i = max(M_ii(q_nom), d_i / omega) (the joint-space inertia at the nominal pose, or
+    the URDF damping d_i over the bandwidth where that dominates):
+
+    * Reference: per-joint sinusoids of amplitude A_i = min(0.1, 10 % of the range) [rad or
+      m] at 0.5 rad/s around a nominal pose (0 inside the limits, else mid-range, kept 20 %
+      inside), staggered phases; q(0) on the reference.
+    * Bound b = 0.05 on every joint, weight kappa_i = m_i omega^2 b^2 (the barrier is then a
+      spring m_i omega^2 near e1 = 0 and still grows without bound at |e1| = b).
+    * Bandwidth: omega = sqrt(max_i g_i / (0.25 b)) clipped to [10, 60] rad/s, where
+      g_i = |G_i(q_nom)| / m_i is joint i's gravity acceleration: before the networks learn
+      the gravity load, the feedback holds it at |e1| <~ 0.25 b (spring 3 m_i omega^2 from the
+      barrier and K2 k1). One omega for all joints: the light wrist and the shoulder get the
+      same bandwidth and the same margin.
+    * k1 = omega [1/s]; K2_i = 2 m_i omega; the -e2 term's weight c_i = 0.25 m_i omega (so
+      K2 - 3 c > 0, conditions (40) and (77)). Model-based: the same k1, K2, kappa.
+      PD + gravity: kp_i = m_i omega^2, kd_i = 2 m_i omega (critically damped per joint).
+    * Networks: the paper's per-joint 16-node grids on the corners of [-s, s]^4, s from the
+      reference's ranges (|nominal| + A for q, A w + b omega for q' and alpha, A w^2 + b omega^2
+      for alpha', the largest holding torque for tau), inputs divided by s, eta = 4.
+      Gamma_i = 0.4 tau_i / (omega b), where tau_i = max(|G_i|, m_i omega^2 b) is the joint's
+      torque scale: the output W^T S moves by tau_i in about a second at e2 ~ omega b / 4.
+      sigma_i = 0.01 / Gamma_i: the same leakage rate Gamma sigma = 0.01 1/s on every joint.
+    * Output feedback: eps = 0.03 / omega (the observer's slow pole -0.27/eps at 9 omega),
+      lambda_1 = 4, and the velocity estimate saturated at V_i = A_i w + 4 omega b (Khalil's
+      remedy against peaking: outside the set where the reference and the bound keep q' the
+      estimate cannot drive the actuators).
+    * Plant: the URDF effort limits saturate the received torque (Plant.saturation); a linear
+      deadzone with breakpoints at +-5 % and the paper's disturbance at 2 % of tau_i, never more
+      than the effort limit allows; the URDF damping.
     """
     if controller not in CONTROLLERS:
         raise ConfigurationError(f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}")
@@ -406,43 +444,77 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
     nominal = np.where(~finite | ((lo <= 0) & (hi >= 0)), 0.0, mid)
     nominal = np.where(finite, np.clip(nominal, lo + 0.2 * rng, hi - 0.2 * rng), nominal)
     amp = np.minimum(0.1, 0.1 * rng)
-    omega = 0.5
+    w_ref = 0.5
     phase = np.linspace(0.0, np.pi, n, endpoint=False)
-    ref = Sinusoid(amplitude=amp.tolist(), frequency=omega, phase=phase.tolist(), offset=nominal.tolist())
-    effort = np.where(np.isfinite(robot.effort_limits) & (robot.effort_limits > 0), robot.effort_limits, 25.0)
-    q_mid = ref(0.0, n)[0]
-    hold = np.abs(robot.gravity(q_mid)) + 0.05 * effort
-    b = 0.05
-    # per-joint networks share their centres across joints, so each input's range s is the
-    # largest over the joints; centres at the 2^4 corners of [-s, s], inputs divided by s
+    ref = Sinusoid(amplitude=amp.tolist(), frequency=w_ref, phase=phase.tolist(), offset=nominal.tolist())
+    q_nom = ref(0.0, n)[0]
+    M = robot.mass_matrix(q_nom)
+    m = np.diag(M).copy()
+    if np.any(m <= 0):
+        i = int(np.argmin(m))
+        raise ConfigurationError(
+            f"{robot.source}: joint {robot.joint_names[i]!r} moves no mass (M_ii = {m[i]:g}); lock it (--lock)"
+        )
+    G = np.abs(robot.gravity(q_nom))
+    b = GENERIC_BOUND
+    g_acc = G / m
+    omega = float(np.clip(np.sqrt(np.max(g_acc) / (GRAVITY_SHARE * b)), OMEGA_MIN, OMEGA_MAX))
+    # a joint whose viscous damping outweighs its inertia at this bandwidth moves as a damper:
+    # its effective inertia is d / omega (xarm7's wrist: M_77 = 1.4e-4 kg m^2, d = 2 N m s/rad)
+    m = np.maximum(m, robot.damping / omega)
+    tau_s = np.maximum(G, m * omega**2 * b)
+    effort = np.where(np.isfinite(robot.effort_limits) & (robot.effort_limits > 0), robot.effort_limits, np.inf)
+    k1 = omega
+    K2 = 2.0 * m * omega
+    c = 0.25 * m * omega
+    kappa = m * omega**2 * b**2
+    barrier = LogBarrier(b, weight=_rounded(kappa))
+    # network input ranges, shared by the joints' per-joint networks
     s_q = max(float(np.max(np.abs(nominal) + amp)), b)
-    s_v = float(np.max(amp * omega)) + b
-    s_x = np.array([s_q, s_v, s_v, float(np.max(amp * omega**2)) + 5 * b])
-    s_tau = np.array([float(hold.max()), s_q, s_v, s_v])
+    s_v = float(np.max(amp * w_ref)) + b * omega
+    s_x = np.array([s_q, s_v, s_v, float(np.max(amp * w_ref**2)) + b * omega**2])
+    s_tau = np.array([float(tau_s.max()), s_q, s_v, s_v])
     network = RBFNetwork.grid(4, 2, -s_x, s_x, eta=4.0, scale=s_x.tolist())
     dz_network = RBFNetwork.grid(4, 2, -s_tau, s_tau, eta=4.0, scale=s_tau.tolist())
-    barrier = LogBarrier(b)
+    gamma = 0.4 * tau_s / (omega * b)
+    sigma = 0.01 / gamma
     if controller == "model-based":
-        ctrl: Controller = ModelBased(k1=5.0, K2=5.0, barrier=barrier)
+        ctrl: Controller = ModelBased(k1=k1, K2=_rounded(K2), barrier=barrier)
     elif controller == "pd":
-        ctrl = PDGravity(kp=(400.0 * np.ones(n)).tolist(), kd=40.0, barrier=Quadratic(b))
+        ctrl = PDGravity(kp=_rounded(m * omega**2), kd=_rounded(2.0 * m * omega), barrier=Quadratic(b))
     else:
-        cls = OutputFeedback if controller == "output-feedback" else StateFeedback
-        ctrl = cls(
-            k1=5.0,
-            K2=5.0,
+        kw: dict[str, Any] = dict(
+            k1=k1,
+            K2=_rounded(K2),
             barrier=barrier,
             network=network,
             deadzone_network=dz_network,
-            gamma=5000.0,
-            gamma_tau=5000.0,
-            sigma=0.002,
-            sigma_tau=0.002,
+            gamma=_rounded(gamma),
+            gamma_tau=_rounded(gamma),
+            sigma=_rounded(sigma),
+            sigma_tau=_rounded(sigma),
+            e2_gain=_rounded(c),
         )
-    br = np.maximum(0.02 * effort, 0.5)
-    dz = LinearDeadzone(b_r=br.tolist(), b_l=(-br).tolist(), m_r=1.0, m_l=1.0)
-    dist = Disturbance(amplitude=(0.02 * effort).tolist())
-    notes = f"{robot.source}: generic defaults (nlinkbln.experiment.generic_defaults)"
+        if controller == "output-feedback":
+            vmax = amp * w_ref + 4.0 * omega * b
+            kw["observer"] = HighGainObserver(
+                eps=float(f"{0.03 / omega:.3g}"), lam=(4.0,), velocity_bound=_rounded(vmax)
+            )
+            ctrl = OutputFeedback(**kw)
+        else:
+            ctrl = StateFeedback(**kw)
+    br = np.minimum(0.05 * tau_s, 0.05 * effort)
+    dz = LinearDeadzone(b_r=_rounded(br), b_l=_rounded(-br), m_r=1.0, m_l=1.0)
+    dist = Disturbance(amplitude=_rounded(np.minimum(0.02 * tau_s, 0.02 * effort)))
+    notes = (
+        f"{robot.source}: generic defaults (nlinkbln.experiment.generic_defaults): bandwidth omega = {omega:.3g} rad/s "
+        f"on every joint, gains scaled by the effective inertias [{', '.join(f'{v:.3g}' for v in m)}]"
+    )
+    if robot.auto_locked:
+        notes += f"; gripper/finger joints locked by default: {', '.join(robot.auto_locked)} (--unlock NAME keeps one)"
+    unlimited = [j for j, e in zip(robot.joint_names, effort, strict=True) if not np.isfinite(e)]
+    if unlimited:
+        notes += f"; no effort limit in the URDF (0 or missing), so none is applied on: {', '.join(unlimited)}"
     return Experiment(
         robot=robot.source,
         locked_joints=dict(robot.locked_joints),
@@ -452,3 +524,8 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
         reference=ref,
         notes=notes,
     )
+
+
+def _rounded(v: Any) -> list[float]:
+    """Per-joint values in 4 significant digits (readable TOML, and exactly what is run)."""
+    return [float(f"{x:.4g}") for x in np.asarray(v, dtype=float)]

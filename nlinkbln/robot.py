@@ -10,8 +10,10 @@ from __future__ import annotations
 import importlib.resources
 import math
 import os
+import sys
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -99,6 +101,7 @@ class RobotModel:
     urdf_path: Path
     package_dirs: tuple[str, ...] = ()
     locked_joints: dict[str, float] = field(default_factory=dict)
+    auto_locked: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         self.data = self.model.createData()
@@ -120,7 +123,9 @@ class RobotModel:
         cls,
         path: str | os.PathLike[str],
         *,
-        locked_joints: Sequence[str] | Mapping[str, float] = (),
+        locked_joints: Sequence[str] | Mapping[str, float] | None = (),
+        unlocked: Sequence[str] = (),
+        also_locked: Sequence[str] = (),
         package_dirs: Sequence[str] = (),
         source: str | None = None,
     ) -> RobotModel:
@@ -129,12 +134,17 @@ class RobotModel:
         Args:
             path: URDF file. Meshes are resolved relative to it and through ``package://``.
             locked_joints: Joint names to freeze at 0 (or their limit's midpoint when 0 is
-                outside the limits), or a mapping name -> position.
+                outside the limits), or a mapping name -> position. None: the gripper and
+                finger joints (:func:`default_locked_joints`).
+            unlocked: Joints to keep free that ``locked_joints`` (or its default) would lock.
+            also_locked: Joints to lock besides ``locked_joints`` (or its default).
             package_dirs: Extra folders for ``package://`` paths.
             source: How the user named the robot (kept for saved results).
 
         Raises:
-            RobotModelError: Missing or malformed file, unsupported joint, unknown locked joint.
+            RobotModelError: Missing or malformed file, unsupported joint, a revolute or
+                prismatic joint without ``<limit>``, an unlocked mimic joint, a joint that moves
+                no mass, an unknown locked joint. Each names the file and the joint.
         """
         urdf = Path(path).expanduser()
         if urdf.is_dir():
@@ -144,34 +154,76 @@ class RobotModel:
                 f"URDF file {str(urdf)!r} does not exist; give a path to a .urdf file, "
                 f"a built-in name ({', '.join(BUILTIN_ROBOTS)}) or an example-robot-data name"
             )
-        _check_urdf_xml(urdf)
-        try:
-            model = pin.buildModelFromUrdf(str(urdf))
-        except Exception as exc:  # pinocchio raises bare ValueError/RuntimeError
-            raise RobotModelError(f"{urdf}: Pinocchio could not read it: {_one_line(exc)}") from None
+        mimic = _check_urdf_xml(urdf)
+        with _quiet_stderr() as said:
+            try:
+                model = pin.buildModelFromUrdf(str(urdf))
+            except Exception as exc:  # pinocchio raises bare ValueError/RuntimeError
+                first = said().strip().splitlines()
+                why = _one_line(exc) + (f" (urdfdom: {first[0].removeprefix('Error:').strip()})" if first else "")
+                raise RobotModelError(f"{urdf}: Pinocchio could not read it: {why}") from None
         _check_joint_kinds(model, urdf)
         dirs = tuple(package_dirs) or _default_package_dirs(urdf)
+        auto: tuple[str, ...] = ()
+        if locked_joints is None:
+            auto = tuple(j for j in default_locked_joints(model) if j not in set(unlocked))
+            locked_joints = auto
+        elif unlocked:
+            locked_joints = [j for j in locked_joints if j not in set(unlocked)]
+        if also_locked:
+            if isinstance(locked_joints, Mapping):
+                locked_joints = {**locked_joints, **{j: None for j in also_locked if j not in locked_joints}}
+            else:
+                locked_joints = [*locked_joints, *(j for j in also_locked if j not in locked_joints)]
         locked = _resolve_locked(model, locked_joints, urdf)
+        for name, (leader, mult, off) in mimic.items():
+            if name not in locked:
+                raise RobotModelError(
+                    f"{urdf}: joint {name!r} mimics {leader!r} (q = {mult:g} q_{leader} + {off:g}); nlinkbln does "
+                    f"not drive mimic joints as independent ones: lock it (--lock {name})"
+                )
+        _check_moving_mass(model, locked, urdf)
         if locked:
             model = pin.buildReducedModel(model, *_lock_arguments(model, locked))
         return cls(
-            model=model, source=source or str(urdf), urdf_path=urdf.resolve(), package_dirs=dirs, locked_joints=locked
+            model=model,
+            source=source or str(urdf),
+            urdf_path=urdf.resolve(),
+            package_dirs=dirs,
+            locked_joints=locked,
+            auto_locked=tuple(j for j in auto if j in locked),
         )
 
     @classmethod
-    def builtin(cls, name: str, *, locked_joints: Sequence[str] | Mapping[str, float] = ()) -> RobotModel:
+    def builtin(cls, name: str, *, locked_joints: Sequence[str] | Mapping[str, float] | None = ()) -> RobotModel:
         """Load a built-in robot by name (see :data:`BUILTIN_ROBOTS`)."""
         if name not in BUILTIN_ROBOTS:
             raise RobotModelError(f"unknown built-in robot {name!r}; known: {', '.join(BUILTIN_ROBOTS)}")
-        return cls.from_urdf(builtin_urdf_dir() / BUILTIN_ROBOTS[name], locked_joints=locked_joints, source=name)
+        return cls.from_urdf(builtin_urdf_dir() / BUILTIN_ROBOTS[name], locked_joints=locked_joints or (), source=name)
 
     @classmethod
     def from_example_robot_data(
-        cls, name: str, *, locked_joints: Sequence[str] | Mapping[str, float] = ()
+        cls,
+        name: str,
+        *,
+        locked_joints: Sequence[str] | Mapping[str, float] | None = None,
+        unlocked: Sequence[str] = (),
+        also_locked: Sequence[str] = (),
     ) -> RobotModel:
-        """Load a fixed-base robot of the example-robot-data package by its loader name."""
+        """Load a fixed-base robot of the example-robot-data package by its loader name.
+
+        By default (``locked_joints=None``) its gripper and finger joints are locked
+        (:func:`default_locked_joints`); ``unlocked`` keeps some of them free.
+        """
         urdf, dirs = _example_robot_urdf(name)
-        return cls.from_urdf(urdf, locked_joints=locked_joints, package_dirs=dirs, source=name)
+        return cls.from_urdf(
+            urdf,
+            locked_joints=locked_joints,
+            unlocked=unlocked,
+            also_locked=also_locked,
+            package_dirs=dirs,
+            source=name,
+        )
 
     # --------------------------------------------------------------- coordinates
     def to_pinocchio(self, q: np.ndarray) -> np.ndarray:
@@ -275,8 +327,15 @@ class RobotModel:
     def describe(self) -> str:
         """A human-readable table of the joints (what ``nlinkbln info`` prints)."""
         lines = [f"{self.source}: {self.n} actuated joints (URDF {self.urdf_path})"]
+        note = EXAMPLE_ROBOT_NOTES.get(self.source)
+        if note:
+            lines.append(f"note: {note}")
         if self.locked_joints:
             lines.append("locked: " + ", ".join(f"{k}={v:g}" for k, v in self.locked_joints.items()))
+        if self.auto_locked:
+            lines.append(
+                f"(gripper/finger joints locked by default: {', '.join(self.auto_locked)}; --unlock NAME keeps one)"
+            )
         lines.append(
             f"{'joint':<24}{'type':<12}{'lower':>9}{'upper':>9}{'vel':>8}{'effort':>9}{'damping':>9}{'mass kg':>9}"
         )
@@ -359,13 +418,23 @@ def _example_robot_urdf(name: str) -> tuple[Path, tuple[str, ...]]:
     return Path(root, rel), (str(Path(root, "../..").resolve()), str(Path(root).resolve()))
 
 
-def load_robot(spec: str | os.PathLike[str], *, locked_joints: Sequence[str] | Mapping[str, float] = ()) -> RobotModel:
+def load_robot(
+    spec: str | os.PathLike[str],
+    *,
+    locked_joints: Sequence[str] | Mapping[str, float] | None = None,
+    unlocked: Sequence[str] = (),
+    also_locked: Sequence[str] = (),
+) -> RobotModel:
     """Load a robot by built-in name, example-robot-data name or URDF path.
 
     Args:
         spec: ``"paper-2dof"``, an example-robot-data name such as ``"ur5"`` or ``"panda"``,
             or a path to a URDF file.
-        locked_joints: Joints to freeze (names, or name -> position), e.g. Panda's fingers.
+        locked_joints: Joints to freeze (names, or name -> position). None (default): for an
+            example-robot-data name its gripper and finger joints (Panda's fingers, say), for a
+            URDF path none. An empty list locks nothing.
+        unlocked: Joints to keep free that the default would lock.
+        also_locked: Joints to lock besides those (what ``--lock`` adds on the command line).
 
     Returns:
         The :class:`RobotModel`.
@@ -374,24 +443,30 @@ def load_robot(spec: str | os.PathLike[str], *, locked_joints: Sequence[str] | M
         RobotModelError: With the file or joint named, for every way loading can fail.
 
     Example:
-        >>> robot = load_robot("panda", locked_joints=["panda_finger_joint1", "panda_finger_joint2"])
+        >>> robot = load_robot("panda")  # its two finger joints are locked by default
         >>> robot.n
         7
     """
     s = os.fspath(spec)
+    kw = {"unlocked": unlocked, "also_locked": also_locked}
     if s in BUILTIN_ROBOTS:
-        return RobotModel.builtin(s, locked_joints=locked_joints)
+        return RobotModel.from_urdf(
+            builtin_urdf_dir() / BUILTIN_ROBOTS[s], locked_joints=locked_joints or (), source=s, **kw
+        )
     if s.lower().endswith((".urdf", ".xml")) or os.sep in s or Path(s).exists():
-        return RobotModel.from_urdf(s, locked_joints=locked_joints)
-    return RobotModel.from_example_robot_data(s, locked_joints=locked_joints)
+        return RobotModel.from_urdf(s, locked_joints=() if locked_joints is None else locked_joints, **kw)
+    return RobotModel.from_example_robot_data(s, locked_joints=locked_joints, **kw)
 
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
-def _check_urdf_xml(urdf: Path) -> None:
-    """Reject malformed XML and joints nlinkbln cannot control, naming file and joint."""
+def _check_urdf_xml(urdf: Path) -> dict[str, tuple[str, float, float]]:
+    """Reject malformed XML and joints nlinkbln cannot control, naming file and joint.
+
+    Returns the mimic joints: name -> (leader, multiplier, offset).
+    """
     try:
         root = ET.parse(urdf).getroot()
     except ET.ParseError as exc:
@@ -400,6 +475,7 @@ def _check_urdf_xml(urdf: Path) -> None:
         raise RobotModelError(f"{urdf}: cannot be read ({exc.strerror})") from None
     if root.tag != "robot":
         raise RobotModelError(f"{urdf}: not a URDF (root element <{root.tag}>, expected <robot>)")
+    mimic: dict[str, tuple[str, float, float]] = {}
     for joint in root.findall("joint"):
         jtype = joint.get("type", "")
         name = joint.get("name", "?")
@@ -410,6 +486,16 @@ def _check_urdf_xml(urdf: Path) -> None:
             )
         if jtype not in ("revolute", "continuous", "prismatic", "fixed"):
             raise RobotModelError(f"{urdf}: joint {name!r} has unsupported type {jtype!r}")
+        if jtype in ("revolute", "prismatic") and joint.find("limit") is None:
+            raise RobotModelError(
+                f"{urdf}: joint {name!r} is {jtype} but has no <limit>; add "
+                '<limit lower="..." upper="..." effort="..." velocity="..."/>'
+                + (" or make it continuous" if jtype == "revolute" else "")
+            )
+        m = joint.find("mimic")
+        if m is not None and jtype != "fixed":
+            mimic[name] = (m.get("joint", "?"), float(m.get("multiplier", 1.0)), float(m.get("offset", 0.0)))
+    return mimic
 
 
 def _check_joint_kinds(model: Any, urdf: Path) -> None:
@@ -418,6 +504,58 @@ def _check_joint_kinds(model: Any, urdf: Path) -> None:
         if short not in _REVOLUTE + _CONTINUOUS + _PRISMATIC or model.joints[jid].nv != 1:
             raise RobotModelError(
                 f"{urdf}: joint {model.names[jid]!r} ({short}) is not a one-DoF revolute, continuous or prismatic joint"
+            )
+
+
+#: Joint names that mark a gripper or a hand's finger (matched case-insensitively).
+GRIPPER_WORDS = ("finger", "gripper")
+
+#: What a user of an example-robot-data name should know about the model it loads.
+EXAMPLE_ROBOT_NOTES = {
+    "ur3": "example-robot-data's 'ur3' loads ur5_robot.urdf, the UR5 model (ur3_gripper and ur3_limited are UR3s)",
+}
+
+
+def default_locked_joints(model: Any) -> list[str]:
+    """The gripper and finger joints of a model: names holding "finger" or "gripper".
+
+    These move a gripper, not the arm, so the arm's controllers should not drive them; a
+    robot that is nothing but such joints (a finger on a base, like finger_edu) locks none.
+    """
+    names = [model.names[j] for j in range(1, model.njoints)]
+    hits = [n for n in names if any(w in n.lower() for w in GRIPPER_WORDS)]
+    return [] if len(hits) == len(names) else hits
+
+
+@contextmanager
+def _quiet_stderr() -> Iterator[Callable[[], str]]:
+    """Capture what C++ code writes to file descriptor 2 (urdfdom's multi-line errors)."""
+    import tempfile
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield lambda: (tmp.seek(0), tmp.read().decode(errors="replace"))[1]
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+
+
+def _check_moving_mass(model: Any, locked: Mapping[str, float], urdf: Path) -> None:
+    """Refuse an unlocked joint whose moving subtree has zero mass and zero inertia."""
+    for jid in range(1, model.njoints):
+        name = model.names[jid]
+        if name in locked:
+            continue
+        sub = model.subtrees[jid]
+        mass = sum(model.inertias[k].mass for k in sub)
+        inertia = sum(float(np.abs(model.inertias[k].inertia).sum()) for k in sub)
+        if mass <= 0.0 and inertia <= 0.0:
+            raise RobotModelError(
+                f"{urdf}: joint {name!r} moves no mass (the links after it have zero mass and inertia), so "
+                f"nothing can be controlled there; lock it (--lock {name}) or give its links <inertial>"
             )
 
 

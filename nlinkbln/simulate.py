@@ -59,6 +59,8 @@ def build_program(
     prog.put(K.F_CMD, np.concatenate(plant.command_limits()))
     if K.F_KAPPA not in prog.filled:
         prog.put(K.F_KAPPA, np.ones(n))
+    if K.F_E2G not in prog.filled:
+        prog.put(K.F_E2G, np.ones(n))
     if K.F_VMAX not in prog.filled:
         prog.put(K.F_VMAX, np.full(n, np.inf))
     table = reference.table(n)
@@ -131,6 +133,7 @@ def validate_run(
             f"dt = {dt:g} s is too long for the observer (eps = {controller.observer.eps:g}): RK4 needs "
             f"dt <= {controller.observer.max_rk4_step():.3g} s; lower dt or raise eps"
         )
+    _check_feasible(plant, reference, q0, duration)
     if record_every is None:
         record_every = max(1, int(round(1e-3 / dt)))
     if int(record_every) < 1:
@@ -141,6 +144,35 @@ def validate_run(
         warnings.simplefilter("ignore", GainWarning)
         build_program(plant, controller, reference, duration=duration)  # gains, networks, lengths
     return reference, duration, dt, q0, dq0, record_every
+
+
+def _check_feasible(plant: Plant, reference: Reference, q0: np.ndarray, duration: float) -> None:
+    """Refuse a run whose start pose and reference need more torque than a joint's effort limit.
+
+    Needed: |G_i(q0)| + sum_j |M_ij(q0)| max_t |q_d,j''(t)| (gravity to hold the start, plus the
+    reference's peak acceleration demand), against the limit with saturation on.
+    """
+    lim = plant.received_limits()
+    if not np.any(np.isfinite(lim)):
+        return
+    robot = plant.robot
+    n = robot.n
+    t = np.linspace(0.0, duration, 201)
+    try:
+        ddqd = np.abs(reference.sample(t, n)[2]).max(axis=0)
+    except Exception:  # a user callable that cannot be sampled ahead: gravity alone is checked
+        ddqd = np.zeros(n)
+    grav = np.abs(robot.gravity(q0))
+    acc = np.abs(robot.mass_matrix(q0)) @ ddqd
+    need = grav + acc
+    over = need / lim
+    i = int(np.argmax(over))
+    if over[i] > 1.0:
+        raise ConfigurationError(
+            f"joint {robot.joint_names[i]!r} needs {need[i]:.4g} N m (gravity {grav[i]:.4g} at q0 + reference "
+            f"acceleration {acc[i]:.4g}) but its effort limit is {lim[i]:.4g}; start elsewhere (q0), slow or shrink "
+            "the reference, or turn saturation off (--no-saturation)"
+        )
 
 
 def evaluate(

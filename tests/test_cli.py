@@ -318,12 +318,12 @@ def test_notes_describe_the_values_used(tmp_path: Path, capsys: pytest.CaptureFi
     code, out, _ = run(capsys, "simulate", "--robot", "ur5", "--print-config")
     assert code == 0
     exp = nb.Experiment.from_toml(out)
-    edited = exp.with_bound(0.07).with_gains(k1=3.0, k2=4.0)
+    edited = exp.with_bound(0.07).with_gains(k1=3.0, k2=400.0)
     cfg = tmp_path / "exp.toml"
     cfg.write_text(edited.to_toml())
     code, _, err = run(capsys, "simulate", "--config", str(cfg), "--duration", "0.01", "--out", str(tmp_path / "r"))
     assert code == 0, err
-    assert "b = 0.07; k1 = 3, K2 = 4" in err and "b = 0.05" not in err and "k1 = K2 = 5" not in err
+    assert "b = 0.07; k1 = 3, K2 = 400" in err and "b = 0.05" not in err and "k1 = K2 = 5" not in err
     r = nb.SimulationResult.load(tmp_path / "r" / "result.npz")
     assert r.config["settings"] == edited.describe() and "b = 0.07" in r.config["settings"]
 

@@ -174,9 +174,9 @@ def test_same_code_for_any_n(robots: dict[str, nb.RobotModel], name: str) -> Non
 
 
 def test_gain_warning_for_condition_40(plant: nb.Plant) -> None:
-    with pytest.warns(GainWarning, match=r"lambda_min\(K2 - 1 I\) > 0"):
+    with pytest.warns(GainWarning, match=r"lambda_min\(K2 - 1 C\) > 0"):
         nb.simulate(plant, nb.StateFeedback(K2=0.5), duration=0.01)
-    with pytest.warns(GainWarning, match=r"lambda_min\(K2 - 3 I\) > 0"):
+    with pytest.warns(GainWarning, match=r"lambda_min\(K2 - 3 C\) > 0"):
         nb.simulate(plant, nb.OutputFeedback(K2=2.0), duration=0.01)
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -118,8 +118,37 @@ def test_locked_joints_reduce_the_model(robots: dict[str, nb.RobotModel]) -> Non
     assert panda.n == 7
     assert "panda_finger_joint1" not in panda.joint_names
     assert panda.locked_joints == {"panda_finger_joint1": 0.0, "panda_finger_joint2": 0.0}
-    full = nb.load_robot("panda")
-    assert full.n == 9
+    assert nb.load_robot("panda").auto_locked == ("panda_finger_joint1", "panda_finger_joint2")  # the default
+    # finger 2 mimics finger 1: with nothing locked it is refused by name, locked it is fine
+    with pytest.raises(nb.RobotModelError, match="'panda_finger_joint2' mimics 'panda_finger_joint1'.*--lock"):
+        nb.load_robot("panda", locked_joints=[])
+    assert nb.load_robot("panda", locked_joints=["panda_finger_joint2"]).n == 8
+    assert nb.load_robot("panda", unlocked=["panda_finger_joint1"]).n == 8
+
+
+def test_grippers_lock_by_default_and_massless_joints_are_refused() -> None:
+    bravo = nb.load_robot("bravo7_gripper")
+    assert bravo.n == 6 and set(bravo.auto_locked) == {"bravo_finger1_joint", "bravo_finger2_joint"}
+    assert "locked by default" in bravo.describe()
+    with pytest.raises(nb.RobotModelError, match="joint 'bravo_finger1_joint' moves no mass.*--lock bravo_finger1_joint"):
+        nb.load_robot("bravo7_gripper", unlocked=["bravo_finger1_joint"])
+    # a robot made only of finger joints keeps them (finger_edu is one finger)
+    assert nb.load_robot("finger_edu").n == 3
+    assert "UR5 model" in nb.load_robot("ur3").describe()
+
+
+def test_a_joint_without_limit_is_one_line(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    urdf = tmp_path / "nolimit.urdf"
+    urdf.write_text(
+        '<robot name="r"><link name="base"/><joint name="j1" type="revolute"><parent link="base"/>'
+        '<child link="l1"/><axis xyz="0 0 1"/></joint><link name="l1"><inertial><mass value="1"/>'
+        '<inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link></robot>'
+    )
+    with pytest.raises(nb.RobotModelError, match="joint 'j1' is revolute but has no <limit>") as info:
+        nb.load_robot(urdf)
+    assert "\n" not in str(info.value)
+    out, err = capfd.readouterr()
+    assert "urdfdom" not in err and "Error" not in err  # urdfdom's multi-line output stays hidden
 
 
 def test_describe_and_names(robots: dict[str, nb.RobotModel]) -> None:

@@ -86,7 +86,7 @@ class Controller:
         return to_plain(self)
 
     # helpers for subclasses
-    def _pack_gains(self, prog: Program, n: int, k1: Any, K2: Any) -> None:
+    def _pack_gains(self, prog: Program, n: int, k1: Any, K2: Any, *, e2_gain: Any = None) -> None:
         from .. import _kernels as K
 
         if not isinstance(self.barrier, (LogBarrier, Quadratic)):
@@ -99,12 +99,13 @@ class Controller:
         prog.put(K.F_KAPPA, self.barrier.weights(n))
         prog.ix[K.I_CONSTR] = 1 if self.constrained else 0
         prog.ix[K.I_MODE] = self.mode
-        lam_min = float(np.linalg.eigvalsh(K2m).min())
-        if self.k2_margin and lam_min <= self.k2_margin:
+        c = np.ones(n) if e2_gain is None else np.asarray(e2_gain, dtype=float)
+        lam_min = float(np.linalg.eigvalsh(K2m - self.k2_margin * np.diag(c)).min())
+        if self.k2_margin and lam_min <= 0:
             warnings.warn(
-                f"{self.label}: lambda_min(K2) = {lam_min:g} <= {self.k2_margin:g}, so the "
-                f"sufficient condition lambda_min(K2 - {self.k2_margin:g} I) > 0 of the stability "
-                "proof does not hold; raise K2",
+                f"{self.label}: lambda_min(K2 - {self.k2_margin:g} C) = {lam_min:g} <= 0 with C = diag(e2_gain), "
+                f"so the sufficient condition lambda_min(K2 - {self.k2_margin:g} C) > 0 of the stability proof "
+                "does not hold; raise K2",
                 GainWarning,
                 stacklevel=3,
             )

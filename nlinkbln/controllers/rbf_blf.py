@@ -68,6 +68,10 @@ class StateFeedback(Controller):
         inputs: ``"per-joint"`` or ``"global"``.
         tau_feedback: ``"filtered"`` or ``"previous-step"`` (see above).
         tau_filter_time: T_f [s] of the filtered torque, > 0.
+        e2_gain: The weight c_i of the law's -e2 term, tau_i = -(K2 e2)_i - c_i e2_i - ...
+            (paper: 1, a number or one per joint, > 0). The proof needs K2 - c I > 0 (condition
+            (40)) and K2 - 3 c I > 0 for output feedback (77); the generic defaults scale c with
+            each joint's inertia, like K2.
     """
 
     k1: Any = 5.0
@@ -82,6 +86,7 @@ class StateFeedback(Controller):
     inputs: str = "per-joint"
     tau_feedback: str = "filtered"
     tau_filter_time: float = 5e-3
+    e2_gain: Any = 1.0
 
     mode: ClassVar[int] = K.MODE_RBF
     label: ClassVar[str] = "state-feedback"
@@ -89,7 +94,7 @@ class StateFeedback(Controller):
     output_feedback: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
-        for name in ("k1", "K2", "gamma", "sigma", "gamma_tau", "sigma_tau"):
+        for name in ("k1", "K2", "gamma", "sigma", "gamma_tau", "sigma_tau", "e2_gain"):
             object.__setattr__(self, name, as_tuple(getattr(self, name)))
         if self.tau_feedback not in TAU_FEEDBACK:
             raise ConfigurationError(f"tau_feedback must be one of {TAU_FEEDBACK}, got {self.tau_feedback!r}")
@@ -125,7 +130,9 @@ class StateFeedback(Controller):
 
     def pack(self, prog: Program, plant: Any) -> None:  # noqa: D102
         n = plant.n
-        self._pack_gains(prog, n, self.k1, self.K2)
+        c = per_joint("e2_gain", self.e2_gain, n, positive=True)
+        self._pack_gains(prog, n, self.k1, self.K2, e2_gain=c)
+        prog.put(K.F_E2G, c)
         if self._filter_size(n):
             prog.ix[K.I_TAUF] = 1
             prog.put(K.F_TAUF, [self.tau_filter_time])
