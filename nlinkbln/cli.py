@@ -46,6 +46,8 @@ _EXAMPLES = {
     "robots": "example:\n  nlinkbln robots",
     "info": "examples:\n  nlinkbln info paper-2dof\n  nlinkbln info panda --lock panda_finger_joint1 --lock panda_finger_joint2",
     "bench": "examples:\n  nlinkbln bench\n  nlinkbln bench --json --repeats 7",
+    "check": "examples:\n  nlinkbln check ur5 panda\n  nlinkbln check --all\n  nlinkbln check my_arm.urdf --duration 5"
+    "\n\nexit code 0 when every run passes, 3 when some do not",
 }
 
 
@@ -149,6 +151,17 @@ def _parser() -> argparse.ArgumentParser:
     rc.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
     rc.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1 = real time)")
     rc.add_argument("--no-ghost", action="store_true", help="do not draw the desired pose")
+
+    ck = add("check", "run the four controllers on robots with their defaults and print one conformance table")
+    ck.add_argument("specs", nargs="*", metavar="SPEC", help="robots (names or URDF paths)")
+    ck.add_argument("--all", action="store_true", help="every fixed-base example-robot-data arm and paper-2dof")
+    ck.add_argument("--duration", type=float, default=3.0, metavar="T", help="seconds per run (default 3)")
+    ck.add_argument(
+        "--controller", action="append", choices=["model-based", "state-feedback", "output-feedback", "pd"],
+        help="only these controllers (repeatable; default all four)",
+    )  # fmt: skip
+    ck.add_argument("--jobs", type=int, metavar="N", help="parallel processes (default: all cores)")
+    ck.add_argument("--json", action="store_true", help="print the rows as JSON")
 
     add("robots", "list the built-in and example-robot-data robots")
     i = add("info", "print a robot's joints: types, limits, masses")
@@ -431,8 +444,45 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_check(args: argparse.Namespace) -> int:
+    """``nlinkbln check``."""
+    from .check import ARMS, check, format_table
+
+    specs = list(args.specs) + ([a for a in ARMS if a not in args.specs] if args.all else [])
+    if not specs:
+        raise ConfigurationError("check needs robots (nlinkbln check ur5 panda) or --all")
+    if args.jobs is not None and args.jobs < 1:
+        raise ConfigurationError(f"--jobs must be >= 1, got {args.jobs}")
+    controllers = (
+        tuple(args.controller) if args.controller else ("model-based", "state-feedback", "output-feedback", "pd")
+    )
+    bar = None
+    if sys.stderr.isatty() and not args.json:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(specs) * len(controllers), unit="run", desc="checking")
+    rows = check(
+        specs, controllers=controllers, duration=args.duration, jobs=args.jobs,
+        progress=(lambda r: bar.update(1)) if bar is not None else None,
+    )  # fmt: skip
+    if bar is not None:
+        bar.close()
+    if args.json:
+        import dataclasses
+
+        print(
+            json.dumps(
+                [{**dataclasses.asdict(r), "passed": r.passed} for r in rows], indent=2, allow_nan=False, default=str
+            )
+        )
+    else:
+        print(format_table(rows))
+    return 0 if all(r.passed for r in rows) else EXIT_EARLY
+
+
 _COMMANDS = {
     "simulate": cmd_simulate,
+    "check": cmd_check,
     "reproduce": cmd_reproduce,
     "record": cmd_record,
     "robots": cmd_robots,

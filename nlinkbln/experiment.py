@@ -385,7 +385,9 @@ def _paper_controller(kind: str) -> Controller:
     from .paper import paper_controller
 
     if kind == "pd":
-        return PDGravity(kp=400.0, kd=40.0, barrier=Quadratic(0.005))
+        # not in the paper: the baseline's stiffness is half the barrier's 1/b^2 = 4e4 at e1 = 0,
+        # enough that the uncompensated deadzone keeps it inside 0.15 b (kp = 400 left 1.1 b)
+        return PDGravity(kp=2e4, kd=400.0, barrier=Quadratic(0.005))
     return paper_controller(kind)
 
 
@@ -403,33 +405,38 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
     stiffness 1/b^2 whatever the joint moves, which is 6e4 rad/s on a 1e-5 kg m^2 wrist and
     next to nothing on a UR10 shoulder. The BLF proof holds for any positive gains, so the
     generic design gives every joint the same closed-loop bandwidth omega and the same
-    barrier margin, by writing the gains in acceleration units times each joint's effective
-    inertia m_i = max(M_ii(q_nom), d_i / omega) (the joint-space inertia at the nominal pose, or
-    the URDF damping d_i over the bandwidth where that dominates):
+    barrier margin, by writing the gains in acceleration units times each joint's inertia
+    m_i = M_ii(q_nom) at the nominal pose (a joint whose URDF damping d_i outweighs it at omega
+    moves as a damper: m_i = d_i / omega), and the damping gain times the whole M:
 
     * Reference: per-joint sinusoids of amplitude A_i = min(0.1, 10 % of the range) [rad or
       m] at 0.5 rad/s around a nominal pose (0 inside the limits, else mid-range, kept 20 %
-      inside), staggered phases; q(0) on the reference.
-    * Bound b = 0.05 on every joint, weight kappa_i = m_i omega^2 b^2 (the barrier is then a
-      spring m_i omega^2 near e1 = 0 and still grows without bound at |e1| = b).
+      inside), staggered phases; q(0) and q'(0) on the reference (a start at rest would ask the
+      heavy joints for K2 |q_d'(0)| at once).
     * Bandwidth: omega = sqrt(max_i g_i / (0.25 b)) clipped to [10, 60] rad/s, where
       g_i = |G_i(q_nom)| / m_i is joint i's gravity acceleration: before the networks learn
-      the gravity load, the feedback holds it at |e1| <~ 0.25 b (spring 3 m_i omega^2 from the
-      barrier and K2 k1). One omega for all joints: the light wrist and the shoulder get the
-      same bandwidth and the same margin.
-    * k1 = omega [1/s]; K2_i = 2 m_i omega; the -e2 term's weight c_i = 0.25 m_i omega (so
-      K2 - 3 c > 0, conditions (40) and (77)). Model-based: the same k1, K2, kappa.
-      PD + gravity: kp_i = m_i omega^2, kd_i = 2 m_i omega (critically damped per joint).
+      the gravity load, the feedback holds it at |e1| <~ 0.25 b. One omega for all joints.
+    * Bound b = 0.05 on every joint, weight kappa_i = m_i omega^2 b^2 (a spring m_i omega^2
+      near e1 = 0 that still grows without bound at |e1| = b).
+    * k1 = omega [1/s]; K2 = 2 omega M (a full matrix: the e2 loop M e2' = -K2 e2 decays at
+      2 omega in every mode, so light joints are not shaken by heavy parents); the -e2 term's
+      weight c_i = theta m_i omega, theta = min(0.25, mu / 2) with mu = lambda_min(D^-1/2 M D^-1/2),
+      D = diag(m), so that K2 - 3 C > 0 (the proof's conditions (40) and (77)). Model-based:
+      the same k1, K2, kappa. PD + gravity: kp_i = m_i omega^2, kd = K2.
+    * With these, the fastest closed-loop mode is omega_f = omega sqrt(2 + lambda_max(M^-1 diag(m))):
+      the diagonal terms on a coupled chain make it fast (3.3 omega for UR5, 8.4 for Panda,
+      38 for a 28-link chain).
     * Networks: the paper's per-joint 16-node grids on the corners of [-s, s]^4, s from the
       reference's ranges (|nominal| + A for q, A w + b omega for q' and alpha, A w^2 + b omega^2
       for alpha', the largest holding torque for tau), inputs divided by s, eta = 4.
       Gamma_i = 0.4 tau_i / (omega b), where tau_i = max(|G_i|, m_i omega^2 b) is the joint's
       torque scale: the output W^T S moves by tau_i in about a second at e2 ~ omega b / 4.
       sigma_i = 0.01 / Gamma_i: the same leakage rate Gamma sigma = 0.01 1/s on every joint.
-    * Output feedback: eps = 0.03 / omega (the observer's slow pole -0.27/eps at 9 omega),
-      lambda_1 = 4, and the velocity estimate saturated at V_i = A_i w + 4 omega b (Khalil's
-      remedy against peaking: outside the set where the reference and the bound keep q' the
-      estimate cannot drive the actuators).
+    * Output feedback: eps = 0.05 / omega_f (the observer's slow pole -0.27/eps at 5 omega_f),
+      lambda_1 = 4, pi_2(0) from q_d'(0) (the controller knows the reference, not q'), and the
+      velocity estimate saturated at V_i = A_i w + 4 omega b (Khalil's remedy against peaking:
+      outside the set where the reference and the bound keep q' the estimate cannot drive the
+      actuators).
     * Plant: the URDF effort limits saturate the received torque (Plant.saturation); a linear
       deadzone with breakpoints at +-5 % and the paper's disturbance at 2 % of tau_i, never more
       than the effort limit allows; the URDF damping.
@@ -449,12 +456,12 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
     ref = Sinusoid(amplitude=amp.tolist(), frequency=w_ref, phase=phase.tolist(), offset=nominal.tolist())
     q_nom = ref(0.0, n)[0]
     M = robot.mass_matrix(q_nom)
-    m = np.diag(M).copy()
-    if np.any(m <= 0):
-        i = int(np.argmin(m))
+    if np.any(np.diag(M) <= 0):
+        i = int(np.argmin(np.diag(M)))
         raise ConfigurationError(
-            f"{robot.source}: joint {robot.joint_names[i]!r} moves no mass (M_ii = {m[i]:g}); lock it (--lock)"
+            f"{robot.source}: joint {robot.joint_names[i]!r} moves no mass (M_ii = {M[i, i]:g}); lock it (--lock)"
         )
+    m = np.diag(M).copy()
     G = np.abs(robot.gravity(q_nom))
     b = GENERIC_BOUND
     g_acc = G / m
@@ -465,8 +472,17 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
     tau_s = np.maximum(G, m * omega**2 * b)
     effort = np.where(np.isfinite(robot.effort_limits) & (robot.effort_limits > 0), robot.effort_limits, np.inf)
     k1 = omega
-    K2 = 2.0 * m * omega
-    c = 0.25 * m * omega
+    # K2 = 2 omega M: the e2 loop M e2' = -K2 e2 is then -2 omega e2 in every mode, so a light
+    # joint is not shaken by its heavy parents (a heavily damped joint adds its d / omega)
+    Meff = 0.5 * (M + M.T) + np.diag(np.maximum(m - np.diag(M), 0.0))
+    K2 = 2.0 * omega * Meff
+    # the fastest closed-loop mode: omega sqrt(2 + lambda_max(M^-1 diag(m))) (K2 k1 and the barrier)
+    w_fast = omega * float(np.sqrt(2.0 + np.linalg.eigvals(np.linalg.solve(Meff, np.diag(m))).real.max()))
+    # c_i = theta m_i omega with theta <= mu / 2, mu = lambda_min(D^-1/2 M D^-1/2) (D = diag(m)):
+    # then K2 - 3 C >= omega (2 mu - 3 theta) D > 0, the proof's conditions (40) and (77)
+    d_half = 1.0 / np.sqrt(m)
+    mu = float(np.linalg.eigvalsh(d_half[:, None] * Meff * d_half[None, :]).min())
+    c = min(0.25, 0.5 * mu) * m * omega
     kappa = m * omega**2 * b**2
     barrier = LogBarrier(b, weight=_rounded(kappa))
     # network input ranges, shared by the joints' per-joint networks
@@ -479,13 +495,13 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
     gamma = 0.4 * tau_s / (omega * b)
     sigma = 0.01 / gamma
     if controller == "model-based":
-        ctrl: Controller = ModelBased(k1=k1, K2=_rounded(K2), barrier=barrier)
+        ctrl: Controller = ModelBased(k1=k1, K2=_rounded_matrix(K2), barrier=barrier)
     elif controller == "pd":
-        ctrl = PDGravity(kp=_rounded(m * omega**2), kd=_rounded(2.0 * m * omega), barrier=Quadratic(b))
+        ctrl = PDGravity(kp=_rounded(m * omega**2), kd=_rounded_matrix(K2), barrier=Quadratic(b))
     else:
         kw: dict[str, Any] = dict(
             k1=k1,
-            K2=_rounded(K2),
+            K2=_rounded_matrix(K2),
             barrier=barrier,
             network=network,
             deadzone_network=dz_network,
@@ -498,7 +514,10 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
         if controller == "output-feedback":
             vmax = amp * w_ref + 4.0 * omega * b
             kw["observer"] = HighGainObserver(
-                eps=float(f"{0.03 / omega:.3g}"), lam=(4.0,), velocity_bound=_rounded(vmax)
+                eps=float(f"{0.05 / w_fast:.3g}"),
+                lam=(4.0,),
+                velocity_bound=_rounded(vmax),
+                dq0_estimate=_rounded(ref(0.0, n)[1]),  # the reference's, which the controller knows
             )
             ctrl = OutputFeedback(**kw)
         else:
@@ -522,8 +541,15 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
         deadzone=dz,
         disturbance=dist,
         reference=ref,
+        dq0=_rounded(ref(0.0, n)[1]),
         notes=notes,
     )
+
+
+def _rounded_matrix(a: np.ndarray) -> list[list[float]]:
+    """A symmetric matrix in 6 significant digits, kept symmetric and positive definite."""
+    r = [[float(f"{x:.6g}") for x in row] for row in 0.5 * (a + a.T)]
+    return [[0.5 * (r[i][j] + r[j][i]) for j in range(len(r))] for i in range(len(r))]
 
 
 def _rounded(v: Any) -> list[float]:

@@ -130,7 +130,9 @@ def test_grippers_lock_by_default_and_massless_joints_are_refused() -> None:
     bravo = nb.load_robot("bravo7_gripper")
     assert bravo.n == 6 and set(bravo.auto_locked) == {"bravo_finger1_joint", "bravo_finger2_joint"}
     assert "locked by default" in bravo.describe()
-    with pytest.raises(nb.RobotModelError, match="joint 'bravo_finger1_joint' moves no mass.*--lock bravo_finger1_joint"):
+    with pytest.raises(
+        nb.RobotModelError, match="joint 'bravo_finger1_joint' moves no mass.*--lock bravo_finger1_joint"
+    ):
         nb.load_robot("bravo7_gripper", unlocked=["bravo_finger1_joint"])
     # a robot made only of finger joints keeps them (finger_edu is one finger)
     assert nb.load_robot("finger_edu").n == 3
