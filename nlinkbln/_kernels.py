@@ -81,11 +81,12 @@ from numba import njit
     F_KAPPA,
     F_VMAX,
     F_E2G,
-) = range(23, 57)
+    F_KP,
+) = range(23, 58)
 # offsets into w
-W_Y0, W_YS, W_K, W_QP, W_U, W_TAUH, W_AUX, W_REF, W_S, W_X, W_T = range(57, 68)
-I_QMAP = 68  # 2n ints from here: idx_q of each joint, then 1 if continuous
-IX_SIZE = 68
+W_Y0, W_YS, W_K, W_QP, W_U, W_TAUH, W_AUX, W_REF, W_S, W_X, W_T = range(58, 69)
+I_QMAP = 69  # 2n ints from here: idx_q of each joint, then 1 if continuous
+IX_SIZE = 69
 
 # AUX rows (each n long): what a record holds besides the state
 A_TAU, A_DTAU, A_E1, A_E2, A_QD, A_DQD, A_X2, A_FDIS, A_BAR = range(9)
@@ -736,7 +737,7 @@ def model_stage(s, t, dt, w, ix, fp, R, C):
     ts = t + stage_c(ix, s) * dt
     oe1, oe2, obar = _row(ix, A_E1), _row(ix, A_E2), _row(ix, A_BAR)
     odqd, otau = _row(ix, A_DQD), _row(ix, A_TAU)
-    k1, k2 = ix[F_K1], ix[F_K2]
+    k2, kp = ix[F_K2], ix[F_KP]
     dz, damp = ix[F_DZ], ix[F_DAMP]
     kind = ix[I_DZKIND]
     hump = ix[F_HUMP]
@@ -745,9 +746,9 @@ def model_stage(s, t, dt, w, ix, fp, R, C):
     for i in range(n):
         if ix[I_MODE] == MODE_PD:
             # PD + gravity: tau = G - Kp e1 - Kd (dq - dq_d)
-            acc = R[i] - fp[k1 + i] * w[oe1 + i]
+            acc = R[i]
             for j in range(n):
-                acc -= fp[k2 + i * n + j] * (w[odq + j] - w[odqd + j])
+                acc -= fp[kp + i * n + j] * w[oe1 + j] + fp[k2 + i * n + j] * (w[odq + j] - w[odqd + j])
             if sat == 1:
                 acc = min(max(acc, fp[cmd + i]), fp[cmd + n + i])
             w[otau + i] = acc

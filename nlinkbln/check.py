@@ -163,12 +163,13 @@ def check(
 
 def format_table(rows: Sequence[CheckRow]) -> str:
     """The table ``nlinkbln check`` prints, with a pass count at the end."""
+    w = max([len("robot"), *(len(r.robot) for r in rows)]) + 2
     lines = [
-        f"{'robot':<28}{'controller':<17}{'n':>3}  {'status':<20}{'|e1|/b':>8}{'|tau|/lim':>10}{'sat':>7}{'wall s':>8}  pass"
+        f"{'robot':<{w}}{'controller':<17}{'n':>3}  {'status':<20}{'|e1|/b':>8}{'|tau|/lim':>10}{'sat':>7}{'wall s':>8}  pass"
     ]
     for r in rows:
         lines.append(
-            f"{r.robot:<28}{r.controller:<17}{r.n:>3}  {r.status:<20}{r.max_e1_over_b:>8.3f}{r.max_dtau_over_limit:>10.2f}"
+            f"{r.robot:<{w}}{r.controller:<17}{r.n:>3}  {r.status:<20}{r.max_e1_over_b:>8.3f}{r.max_dtau_over_limit:>10.2f}"
             f"{r.saturated_fraction:>7.2f}{r.wall_seconds:>8.1f}  {'yes' if r.passed else 'NO'}"
         )
     failed = [r for r in rows if not r.passed]

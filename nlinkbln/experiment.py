@@ -422,7 +422,11 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
       2 omega in every mode, so light joints are not shaken by heavy parents); the -e2 term's
       weight c_i = theta m_i omega, theta = min(0.25, mu / 2) with mu = lambda_min(D^-1/2 M D^-1/2),
       D = diag(m), so that K2 - 3 C > 0 (the proof's conditions (40) and (77)). Model-based:
-      the same k1, K2, kappa. PD + gravity: kp_i = m_i omega^2, kd = K2.
+      the same k1, K2, kappa. PD + gravity (no model of the deadzone, so it needs the stiffness):
+      kp_i = 4 m_i omega^2 and kd = 4 omega M, critically damped at 2 omega; a diagonal kp keeps a
+      proximal joint's deadzone error off the light distal joints (omega^2 M spread it: 1.2 b
+      on a 50 g wrist), a full kd damps the coupled modes (a diagonal kd left 2 b on a 28-link
+      chain).
     * With these, the fastest closed-loop mode is omega_f = omega sqrt(2 + lambda_max(M^-1 diag(m))):
       the diagonal terms on a coupled chain make it fast (3.3 omega for UR5, 8.4 for Panda,
       38 for a 28-link chain).
@@ -497,7 +501,7 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
     if controller == "model-based":
         ctrl: Controller = ModelBased(k1=k1, K2=_rounded_matrix(K2), barrier=barrier)
     elif controller == "pd":
-        ctrl = PDGravity(kp=_rounded(m * omega**2), kd=_rounded_matrix(K2), barrier=Quadratic(b))
+        ctrl = PDGravity(kp=_rounded(4.0 * m * omega**2), kd=_rounded_matrix(2.0 * K2), barrier=Quadratic(b))
     else:
         kw: dict[str, Any] = dict(
             k1=k1,

@@ -462,13 +462,35 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
+def _parse_xml(urdf: Path) -> ET.Element:
+    """Parse the URDF's XML; tolerate namespace prefixes that are used but never declared.
+
+    Published URDFs carry attributes and elements such as ``drake:acceleration`` without an
+    ``xmlns:drake`` declaration; urdfdom ignores them, a strict XML parser refuses the file. Such prefixes
+    are declared on the root element before parsing, so the file reads as urdfdom reads it.
+    """
+    try:
+        return ET.parse(urdf).getroot()
+    except ET.ParseError as exc:
+        if "unbound prefix" not in str(exc):
+            raise
+    import re
+
+    text = urdf.read_text(errors="replace")
+    used = re.findall(r"\s([A-Za-z_][\w.-]*):[A-Za-z_][\w.-]*\s*=", text) + re.findall(r"</?([A-Za-z_][\w.-]*):", text)
+    prefixes = sorted(set(used) - {"xmlns", "xml"})
+    decl = " ".join(f'xmlns:{p}="urn:nlinkbln:undeclared:{p}"' for p in prefixes)
+    text = re.sub(r"<robot\b", f"<robot {decl}", text, count=1)
+    return ET.fromstring(text)
+
+
 def _check_urdf_xml(urdf: Path) -> dict[str, tuple[str, float, float]]:
     """Reject malformed XML and joints nlinkbln cannot control, naming file and joint.
 
     Returns the mimic joints: name -> (leader, multiplier, offset).
     """
     try:
-        root = ET.parse(urdf).getroot()
+        root = _parse_xml(urdf)
     except ET.ParseError as exc:
         raise RobotModelError(f"{urdf}: malformed URDF (XML error: {exc})") from None
     except OSError as exc:

@@ -59,6 +59,8 @@ def build_program(
     prog.put(K.F_CMD, np.concatenate(plant.command_limits()))
     if K.F_KAPPA not in prog.filled:
         prog.put(K.F_KAPPA, np.ones(n))
+    if K.F_KP not in prog.filled:
+        prog.put(K.F_KP, np.zeros(n * n))
     if K.F_E2G not in prog.filled:
         prog.put(K.F_E2G, np.ones(n))
     if K.F_VMAX not in prog.filled:

@@ -5,8 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+import numpy as np
+
 from .. import _kernels as K
-from .._checks import as_tuple
+from .._checks import as_tuple, gain_matrix
 from .._program import Program
 from .._serial import register
 from ..barrier import LogBarrier, Quadratic
@@ -60,7 +62,7 @@ class PDGravity(Controller):
     """Baseline: tau = G(q) - Kp e1 - Kd (q' - q_d'), no deadzone compensation.
 
     Attributes:
-        kp: Proportional gain [N m / rad], > 0.
+        kp: Proportional gain [N m / rad], > 0 (number, diagonal or symmetric positive definite matrix).
         kd: Derivative gain [N m s / rad], > 0 (number, diagonal or matrix).
         barrier: Only its bound is used, to report violations (:class:`Quadratic`).
     """
@@ -77,5 +79,7 @@ class PDGravity(Controller):
         object.__setattr__(self, "kd", as_tuple(self.kd))
 
     def pack(self, prog: Program, plant: Any) -> None:  # noqa: D102
-        self._pack_gains(prog, plant.n, self.kp, self.kd)
+        n = plant.n
+        self._pack_gains(prog, n, np.ones(n), self.kd)  # k1 is unused by PD
+        prog.put(K.F_KP, gain_matrix("kp", self.kp, n))
         prog.ix[K.I_CONSTR] = 0
