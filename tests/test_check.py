@@ -1,0 +1,75 @@
+"""The conformance check and the generic design that it judges (issue 12)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import nlinkbln as nb
+from nlinkbln.chain import serial_chain_urdf
+from nlinkbln.check import CheckRow, check, format_table
+from nlinkbln.cli import main
+
+
+def test_a_14_link_chain_and_ur5_pass_every_controller(tmp_path: Path) -> None:
+    chain = tmp_path / "chain14.urdf"
+    chain.write_text(serial_chain_urdf(14))
+    rows = check(["ur5", str(chain)], duration=0.3, jobs=2)
+    assert [(r.robot, r.controller) for r in rows][:2] == [("ur5", "model-based"), ("ur5", "state-feedback")]
+    assert len(rows) == 8
+    for r in rows:
+        assert r.passed, (r.robot, r.controller, r.status, r.max_e1_over_b, r.max_dtau_over_limit, r.message)
+        assert r.max_dtau_over_limit <= 1.0 and r.max_e1_over_b < 0.5 and r.n in (6, 14)
+    table = format_table(rows)
+    assert table.splitlines()[-1].startswith("8 of 8 pass")
+
+
+def test_pass_needs_completion_half_the_bound_and_the_limits() -> None:
+    ok = CheckRow("r", "pd", 2, "completed", 0.49, 1.0, 0.0, 0.1)
+    assert ok.passed
+    assert not CheckRow("r", "pd", 2, "completed", 0.51, 0.2, 0.0, 0.1).passed
+    assert not CheckRow("r", "pd", 2, "completed", 0.1, 1.01, 0.3, 0.1).passed
+    assert not CheckRow("r", "pd", 2, "step_too_small", 0.1, 0.2, 0.0, 0.1, "why").passed
+    text = format_table([ok, CheckRow("r", "sf", 2, "diverged", 0.1, 0.2, 0.0, 0.1, "it diverged")])
+    assert "1 of 2 pass" in text and "r / sf: it diverged" in text
+
+
+def test_check_command(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert main(["check", "paper-2dof", "--controller", "pd", "--duration", "0.2", "--jobs", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "paper-2dof" in out and "1 of 1 pass" in out
+    assert main(["check"]) == 2
+    assert "check needs robots" in capsys.readouterr().err
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot")
+    assert main(["check", str(bad), "--controller", "pd", "--duration", "0.1", "--jobs", "1"]) == 3
+    out = capsys.readouterr().out
+    assert "error" in out and "malformed URDF" in out and "0 of 1 pass" in out
+
+
+def _pendulum(tmp_path: Path, mass: float) -> Path:
+    p = tmp_path / f"p{mass:g}.urdf"
+    p.write_text(
+        f'<robot name="p"><link name="base"/><joint name="j" type="revolute"><parent link="base"/><child link="l"/>'
+        f'<axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="{100 * mass}" velocity="5"/></joint>'
+        f'<link name="l"><inertial><origin xyz="0.3 0 0"/><mass value="{mass}"/><inertia ixx="{1e-3 * mass}" '
+        f'ixy="0" ixz="0" iyy="{1e-3 * mass}" iyz="0" izz="{1e-3 * mass}"/></inertial></link></robot>'
+    )
+    return p
+
+
+def test_the_generic_design_scales_with_the_inertia(tmp_path: Path) -> None:
+    """A 100x lighter copy of a robot gets 100x smaller gains, the same bandwidth, observer and margin."""
+    heavy, light = (
+        nb.Experiment.for_robot(str(_pendulum(tmp_path, m)), controller="output-feedback") for m in (5.0, 0.05)
+    )
+    a, b = heavy.controller, light.controller
+    assert a.k1 == b.k1 and a.observer.eps == b.observer.eps and a.barrier.b == b.barrier.b
+    np.testing.assert_allclose(np.array(a.K2), 100 * np.array(b.K2), rtol=1e-3)
+    np.testing.assert_allclose(np.array(a.barrier.weight), 100 * np.array(b.barrier.weight), rtol=1e-3)
+    np.testing.assert_allclose(np.array(a.gamma), 100 * np.array(b.gamma), rtol=1e-3)
+    ra, rb = (dataclasses.replace(e, duration=0.5).run() for e in (heavy, light))
+    np.testing.assert_allclose(ra.e1, rb.e1, atol=1e-3 * 0.05)  # the same motion, to 0.1 % of b
