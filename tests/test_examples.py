@@ -31,3 +31,10 @@ def test_any_urdf(tmp_path: Path, prismatic_urdf: Path, controller: str) -> None
 def test_record_motion(tmp_path: Path) -> None:
     info = _load("record_motion").main(duration=0.3, out=str(tmp_path / "m.html"))
     assert info["frames"] == 10 and (tmp_path / "m.html").stat().st_size == info["bytes"]
+
+
+def test_chain_cost(capsys: pytest.CaptureFixture[str]) -> None:
+    _load("chain_cost").main(["--duration", "0.1", "--sizes", "2,3", "--repeats", "1"])
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 3 and lines[1].split()[0] == "2" and lines[2].split()[0] == "3"
+    assert "completed" not in lines[1] and "step" not in lines[1]  # a failed run would name its status
