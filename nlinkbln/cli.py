@@ -134,6 +134,12 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--print-config", action="store_true", help="print the resolved configuration as TOML and exit")
     s.add_argument("--out", type=Path, metavar="DIR", help="output folder (required unless --print-config)")
     s.add_argument("--record", action="store_true", help="also write DIR/motion.html (meshcat animation)")
+    s.add_argument(
+        "--visual",
+        choices=["auto", "meshes", "skeleton"],
+        default="auto",
+        help="what --record draws: the URDF's meshes, a skeleton from the model, or meshes when all are found (default)",
+    )
     s.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     s.add_argument("--quiet", action="store_true", help="no progress bar or notes")
 
@@ -151,6 +157,12 @@ def _parser() -> argparse.ArgumentParser:
     rc.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
     rc.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1 = real time)")
     rc.add_argument("--no-ghost", action="store_true", help="do not draw the desired pose")
+    rc.add_argument(
+        "--visual",
+        choices=["auto", "meshes", "skeleton"],
+        default="auto",
+        help="the URDF's meshes, a skeleton from the model, or meshes when all are found (default)",
+    )
 
     ck = add("check", "run the four controllers on robots with their defaults and print one conformance table")
     ck.add_argument("specs", nargs="*", metavar="SPEC", help="robots (names or URDF paths)")
@@ -272,6 +284,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         return 0
     if args.out is None:
         raise ConfigurationError("simulate needs --out DIR (or --print-config)")
+    if args.record:  # the visuals are checked before the run, not after it
+        robot.visual_model(args.visual)
+        _say_fallback(robot, args.visual)
     out = output_dir("--out", args.out)
     quiet = args.quiet or not sys.stderr.isatty()
     if not args.quiet:
@@ -304,7 +319,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.record:
         from .recording import record
 
-        record(path, out / "motion.html")
+        record(path, out / "motion.html", visual=args.visual)
     e = ", ".join(f"{v:.3g}" for v in summary["max_abs_e1"])
     print(
         f"nlinkbln: {result.status} at t = {result.t_end:.3f} s; max |e1| = [{e}] (b = "
@@ -317,6 +332,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"nlinkbln: {result.status}: {result.message}", file=sys.stderr)
         return EXIT_EARLY
     return 0
+
+
+def _say_fallback(robot: Any, visual: str) -> None:
+    missing = robot.missing_mesh_links()
+    if visual == "auto" and missing:
+        print(
+            f"nlinkbln: meshes missing for links {', '.join(missing)}: the recording draws the skeleton from the model",
+            file=sys.stderr,
+        )
 
 
 def _bar(total: float, disabled: bool) -> Any:
@@ -375,8 +399,13 @@ def cmd_record(args: argparse.Namespace) -> int:
     """``nlinkbln record``."""
     from .recording import record
 
-    info = record(args.result, args.out, fps=args.fps, speed=args.speed, ghost=not args.no_ghost)
-    print(f"nlinkbln: wrote {args.out} ({info['frames']} frames, {info['bytes'] / 1e6:.2f} MB)")
+    info = record(args.result, args.out, fps=args.fps, speed=args.speed, ghost=not args.no_ghost, visual=args.visual)
+    if info["fallback_links"]:
+        print(
+            f"nlinkbln: meshes missing for links {', '.join(info['fallback_links'])}: drew the skeleton from the model",
+            file=sys.stderr,
+        )
+    print(f"nlinkbln: wrote {args.out} ({info['frames']} frames, {info['bytes'] / 1e6:.2f} MB, {info['visual']})")
     return 0
 
 

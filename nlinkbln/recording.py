@@ -140,6 +140,7 @@ def record(
     speed: float = 1.0,
     ghost: bool = True,
     path_line: bool = True,
+    visual: str = "auto",
     timeout: float = SERVER_TIMEOUT,
 ) -> dict[str, Any]:
     """Write ``out`` (HTML): the result's motion as a meshcat animation.
@@ -151,10 +152,15 @@ def record(
         speed: Playback speed; 1 plays at real time, 0.5 at half speed.
         ghost: Draw the desired pose q_d as a translucent copy of the robot.
         path_line: Draw the end effector's path (solid) and its desired path (light).
+        visual: ``"auto"`` (the URDF's meshes, or the skeleton drawn from the model when some
+            are missing), ``"meshes"`` or ``"skeleton"``; see :meth:`RobotModel.visual_model
+            <nlinkbln.robot.RobotModel.visual_model>`.
         timeout: Seconds to wait for the meshcat server.
 
     Returns:
-        ``{"frames", "bytes", "seconds"}``.
+        ``{"frames", "bytes", "seconds", "visual", "fallback_links"}``: ``visual`` is what was
+        drawn (``"meshes"`` or ``"skeleton"``), ``fallback_links`` the links whose meshes were
+        missing.
 
     Raises:
         ResultFileError: Missing or unreadable result, or its robot cannot be found.
@@ -171,7 +177,9 @@ def record(
     robot = _robot_of(res)
     if robot.n != res.n:
         raise ResultFileError(f"the result has {res.n} joints but robot {robot.source!r} has {robot.n}")
-    model, vmodel = robot.visual_model()
+    model, vmodel = robot.visual_model(visual)
+    missing = robot.missing_mesh_links()
+    drawn = "skeleton" if visual == "skeleton" or (visual == "auto" and missing) else "meshes"
     idx, _, _ = _frames(res, fps, speed)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -228,7 +236,13 @@ def record(
             vis.window.zmq_socket.close(linger=0)
     html = _title(html, f"nlinkbln: {res.config.get('label', 'run')} on {robot.source}")
     write_atomic(out, lambda fh: fh.write(html), text=True)
-    return {"frames": int(len(idx)), "bytes": out.stat().st_size, "seconds": time.perf_counter() - t0}
+    return {
+        "frames": int(len(idx)),
+        "bytes": out.stat().st_size,
+        "seconds": time.perf_counter() - t0,
+        "visual": drawn,
+        "fallback_links": missing if drawn == "skeleton" else [],
+    }
 
 
 def _extent(

@@ -22,6 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from .exceptions import RobotModelError
+from .urdf import UrdfReport, inspect_urdf
 
 __all__ = [
     "BUILTIN_ROBOTS",
@@ -102,6 +103,7 @@ class RobotModel:
     package_dirs: tuple[str, ...] = ()
     locked_joints: dict[str, float] = field(default_factory=dict)
     auto_locked: tuple[str, ...] = ()
+    report: UrdfReport | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.data = self.model.createData()
@@ -135,7 +137,7 @@ class RobotModel:
             path: URDF file. Meshes are resolved relative to it and through ``package://``.
             locked_joints: Joint names to freeze at 0 (or their limit's midpoint when 0 is
                 outside the limits), or a mapping name -> position. None: the gripper and
-                finger joints (:func:`default_locked_joints`).
+                finger joints (:attr:`nlinkbln.urdf.UrdfReport.grippers`).
             unlocked: Joints to keep free that ``locked_joints`` (or its default) would lock.
             also_locked: Joints to lock besides ``locked_joints`` (or its default).
             package_dirs: Extra folders for ``package://`` paths.
@@ -154,7 +156,17 @@ class RobotModel:
                 f"URDF file {str(urdf)!r} does not exist; give a path to a .urdf file, "
                 f"a built-in name ({', '.join(BUILTIN_ROBOTS)}) or an example-robot-data name"
             )
-        mimic = _check_urdf_xml(urdf)
+        _check_urdf_xml(urdf)
+        dirs = tuple(package_dirs) or _default_package_dirs(urdf)
+        report = inspect_urdf(urdf, dirs)
+        if report.no_limit:
+            name = report.no_limit[0]
+            jtype = report.joint_types[name]
+            raise RobotModelError(
+                f"{urdf}: joint {name!r} is {jtype} but has no <limit>; add "
+                '<limit lower="..." upper="..." effort="..." velocity="..."/>'
+                + (" or make it continuous" if jtype == "revolute" else "")
+            )
         with _quiet_stderr() as said:
             try:
                 model = pin.buildModelFromUrdf(str(urdf))
@@ -163,10 +175,9 @@ class RobotModel:
                 why = _one_line(exc) + (f" (urdfdom: {first[0].removeprefix('Error:').strip()})" if first else "")
                 raise RobotModelError(f"{urdf}: Pinocchio could not read it: {why}") from None
         _check_joint_kinds(model, urdf)
-        dirs = tuple(package_dirs) or _default_package_dirs(urdf)
         auto: tuple[str, ...] = ()
         if locked_joints is None:
-            auto = tuple(j for j in default_locked_joints(model) if j not in set(unlocked))
+            auto = tuple(j for j in report.grippers if j not in set(unlocked))
             locked_joints = auto
         elif unlocked:
             locked_joints = [j for j in locked_joints if j not in set(unlocked)]
@@ -176,13 +187,18 @@ class RobotModel:
             else:
                 locked_joints = [*locked_joints, *(j for j in also_locked if j not in locked_joints)]
         locked = _resolve_locked(model, locked_joints, urdf)
-        for name, (leader, mult, off) in mimic.items():
+        for name, (leader, mult, off) in report.mimic.items():
             if name not in locked:
                 raise RobotModelError(
                     f"{urdf}: joint {name!r} mimics {leader!r} (q = {mult:g} q_{leader} + {off:g}); nlinkbln does "
                     f"not drive mimic joints as independent ones: lock it (--lock {name})"
                 )
-        _check_moving_mass(model, locked, urdf)
+        for name in report.massless:
+            if name not in locked:
+                raise RobotModelError(
+                    f"{urdf}: joint {name!r} moves no mass (the links after it have zero mass and inertia), so "
+                    f"nothing can be controlled there; lock it (--lock {name}) or give its links <inertial>"
+                )
         if locked:
             model = pin.buildReducedModel(model, *_lock_arguments(model, locked))
         return cls(
@@ -192,6 +208,7 @@ class RobotModel:
             package_dirs=dirs,
             locked_joints=locked,
             auto_locked=tuple(j for j in auto if j in locked),
+            report=report,
         )
 
     @classmethod
@@ -213,7 +230,7 @@ class RobotModel:
         """Load a fixed-base robot of the example-robot-data package by its loader name.
 
         By default (``locked_joints=None``) its gripper and finger joints are locked
-        (:func:`default_locked_joints`); ``unlocked`` keeps some of them free.
+        (:attr:`nlinkbln.urdf.UrdfReport.grippers`); ``unlocked`` keeps some of them free.
         """
         urdf, dirs = _example_robot_urdf(name)
         return cls.from_urdf(
@@ -300,15 +317,22 @@ class RobotModel:
         """Effort limits (n,) from the URDF."""
         return np.array([j.effort_limit for j in self.joints])
 
-    def visual_model(self) -> tuple[Any, Any]:
-        """(model, visual GeometryModel) from the URDF's visuals, reduced like :attr:`model`.
+    def visual_model(self, visual: str = "auto") -> tuple[Any, Any]:
+        """(model, visual GeometryModel), reduced like :attr:`model`.
 
-        Meshes are resolved relative to the URDF and through ``package://`` with
-        :attr:`package_dirs`.
+        Args:
+            visual: ``"meshes"``: the URDF's visuals (meshes resolved relative to the URDF and
+                through ``package://`` with :attr:`package_dirs`); ``"skeleton"``: the fallback
+                drawn from the model (:meth:`skeleton_model`); ``"auto"`` (default): the URDF's
+                visuals when every mesh resolves, else the skeleton.
 
         Raises:
-            RobotModelError: A mesh cannot be found or read.
+            RobotModelError: ``"meshes"`` and a mesh cannot be found or read; an unknown ``visual``.
         """
+        if visual not in ("auto", "meshes", "skeleton"):
+            raise RobotModelError(f"visual must be auto, meshes or skeleton, got {visual!r}")
+        if visual == "skeleton" or (visual == "auto" and self.missing_mesh_links()):
+            return self.model, self.skeleton_model()
         urdf = str(self.urdf_path)
         try:
             full = pin.buildModelFromUrdf(urdf)
@@ -319,6 +343,64 @@ class RobotModel:
             return full, geom
         model, geoms = pin.buildReducedModel(full, [geom], *_lock_arguments(full, self.locked_joints))
         return model, geoms[0]
+
+    def missing_mesh_links(self) -> list[str]:
+        """Links whose visual meshes do not resolve (their recording falls back to the skeleton)."""
+        if self.report is None:
+            return []
+        return sorted({m.link for m in self.report.missing_meshes})
+
+    def skeleton_model(self) -> Any:
+        """A visual GeometryModel drawn from the model itself, for URDFs whose meshes are absent.
+
+        Each link is a capsule from its joint's origin to each child joint's origin (or to its
+        centre of mass at the end of the chain), and its inertia an ellipsoid of the same mass
+        and inertia (semi-axes a_k^2 = 5 (tr I - 2 I_k) / (2 m) on the principal axes), at the
+        centre of mass, in the URDF's colour where it gives one.
+        """
+        import coal
+
+        m = self.model
+        geom = pin.GeometryModel()
+        colours = self.report.colours if self.report is not None else {}
+        children: dict[int, list[int]] = {}
+        for jid in range(1, m.njoints):
+            children.setdefault(m.parents[jid], []).append(jid)
+        scale = max(
+            [float(np.linalg.norm(m.jointPlacements[j].translation)) for j in range(1, m.njoints)]
+            + [float(np.linalg.norm(m.inertias[j].lever)) for j in range(1, m.njoints)]
+            + [0.1]
+        )
+        radius = 0.04 * scale
+        for jid in range(0, m.njoints):
+            body = next(
+                (f.name for f in m.frames if f.parentJoint == jid and f.type == pin.FrameType.BODY), m.names[jid]
+            )
+            rgba = np.array(colours.get(body, (0.55, 0.6, 0.68, 1.0)))
+            ends = [m.jointPlacements[c].translation for c in children.get(jid, [])]
+            if jid > 0 and not ends:
+                ends = [m.inertias[jid].lever]
+            for k, end in enumerate(ends):
+                length = float(np.linalg.norm(end))
+                if length < 1e-6:
+                    continue
+                placement = pin.SE3(_rotation_z_to(end / length), 0.5 * np.asarray(end))
+                obj = pin.GeometryObject(f"{body}_link{k}", jid, placement, coal.Capsule(radius, length))
+                obj.meshColor = rgba
+                geom.addGeometryObject(obj)
+            if jid == 0:
+                continue
+            inertia = m.inertias[jid]
+            if inertia.mass > 0:
+                vals, vecs = np.linalg.eigh(inertia.inertia)
+                axes = np.sqrt(np.maximum(5.0 * (vals.sum() - 2.0 * vals) / (2.0 * inertia.mass), 0.0))
+                axes = np.maximum(axes, 0.3 * radius)
+                if np.linalg.det(vecs) < 0:
+                    vecs[:, 0] *= -1
+                obj = pin.GeometryObject(f"{body}_inertia", jid, pin.SE3(vecs, inertia.lever), coal.Ellipsoid(*axes))
+                obj.meshColor = np.array([*rgba[:3], 0.6])
+                geom.addGeometryObject(obj)
+        return geom
 
     def spec(self) -> dict[str, Any]:
         """What :func:`load_robot` needs to load this robot again."""
@@ -348,6 +430,8 @@ class RobotModel:
         lines.append(
             f"total moving mass {total:.3f} kg, gravity {tuple(float(g) for g in self.model.gravity.linear)} m/s^2"
         )
+        if self.report is not None:
+            lines.extend(self.report.lines())
         return "\n".join(lines)
 
     def _joint_infos(self) -> list[JointInfo]:
@@ -458,6 +542,15 @@ def load_robot(
     return RobotModel.from_example_robot_data(s, locked_joints=locked_joints, **kw)
 
 
+def _rotation_z_to(d: np.ndarray) -> np.ndarray:
+    """A rotation matrix whose z axis is the unit vector d."""
+    z = np.asarray(d, dtype=float)
+    a = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(a, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
@@ -484,10 +577,11 @@ def _parse_xml(urdf: Path) -> ET.Element:
     return ET.fromstring(text)
 
 
-def _check_urdf_xml(urdf: Path) -> dict[str, tuple[str, float, float]]:
+def _check_urdf_xml(urdf: Path) -> None:
     """Reject malformed XML and joints nlinkbln cannot control, naming file and joint.
 
-    Returns the mimic joints: name -> (leader, multiplier, offset).
+    The standard library's parser is strict where yourdfpy (:mod:`nlinkbln.urdf`, which reads
+    the URDF's content) silently recovers from broken XML.
     """
     try:
         root = _parse_xml(urdf)
@@ -497,7 +591,6 @@ def _check_urdf_xml(urdf: Path) -> dict[str, tuple[str, float, float]]:
         raise RobotModelError(f"{urdf}: cannot be read ({exc.strerror})") from None
     if root.tag != "robot":
         raise RobotModelError(f"{urdf}: not a URDF (root element <{root.tag}>, expected <robot>)")
-    mimic: dict[str, tuple[str, float, float]] = {}
     for joint in root.findall("joint"):
         jtype = joint.get("type", "")
         name = joint.get("name", "?")
@@ -508,16 +601,6 @@ def _check_urdf_xml(urdf: Path) -> dict[str, tuple[str, float, float]]:
             )
         if jtype not in ("revolute", "continuous", "prismatic", "fixed"):
             raise RobotModelError(f"{urdf}: joint {name!r} has unsupported type {jtype!r}")
-        if jtype in ("revolute", "prismatic") and joint.find("limit") is None:
-            raise RobotModelError(
-                f"{urdf}: joint {name!r} is {jtype} but has no <limit>; add "
-                '<limit lower="..." upper="..." effort="..." velocity="..."/>'
-                + (" or make it continuous" if jtype == "revolute" else "")
-            )
-        m = joint.find("mimic")
-        if m is not None and jtype != "fixed":
-            mimic[name] = (m.get("joint", "?"), float(m.get("multiplier", 1.0)), float(m.get("offset", 0.0)))
-    return mimic
 
 
 def _check_joint_kinds(model: Any, urdf: Path) -> None:
@@ -529,24 +612,10 @@ def _check_joint_kinds(model: Any, urdf: Path) -> None:
             )
 
 
-#: Joint names that mark a gripper or a hand's finger (matched case-insensitively).
-GRIPPER_WORDS = ("finger", "gripper")
-
 #: What a user of an example-robot-data name should know about the model it loads.
 EXAMPLE_ROBOT_NOTES = {
     "ur3": "example-robot-data's 'ur3' loads ur5_robot.urdf, the UR5 model (ur3_gripper and ur3_limited are UR3s)",
 }
-
-
-def default_locked_joints(model: Any) -> list[str]:
-    """The gripper and finger joints of a model: names holding "finger" or "gripper".
-
-    These move a gripper, not the arm, so the arm's controllers should not drive them; a
-    robot that is nothing but such joints (a finger on a base, like finger_edu) locks none.
-    """
-    names = [model.names[j] for j in range(1, model.njoints)]
-    hits = [n for n in names if any(w in n.lower() for w in GRIPPER_WORDS)]
-    return [] if len(hits) == len(names) else hits
 
 
 @contextmanager
@@ -563,22 +632,6 @@ def _quiet_stderr() -> Iterator[Callable[[], str]]:
         finally:
             os.dup2(saved, 2)
             os.close(saved)
-
-
-def _check_moving_mass(model: Any, locked: Mapping[str, float], urdf: Path) -> None:
-    """Refuse an unlocked joint whose moving subtree has zero mass and zero inertia."""
-    for jid in range(1, model.njoints):
-        name = model.names[jid]
-        if name in locked:
-            continue
-        sub = model.subtrees[jid]
-        mass = sum(model.inertias[k].mass for k in sub)
-        inertia = sum(float(np.abs(model.inertias[k].inertia).sum()) for k in sub)
-        if mass <= 0.0 and inertia <= 0.0:
-            raise RobotModelError(
-                f"{urdf}: joint {name!r} moves no mass (the links after it have zero mass and inertia), so "
-                f"nothing can be controlled there; lock it (--lock {name}) or give its links <inertial>"
-            )
 
 
 def _default_package_dirs(urdf: Path) -> tuple[str, ...]:

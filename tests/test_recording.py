@@ -191,9 +191,8 @@ def _screenshot(html: Path, png: Path, *, attempts: int = 3, timeout: float = 60
     pytest.fail(f"chromium gave no screenshot of {html.name} in {attempts} attempts of {timeout:g} s")
 
 
-@pytest.mark.browser
-@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (.ci/run installs it)")
-def test_chromium_draws_the_robot(paper_html: tuple[Path, dict], tmp_path: Path) -> None:
+def _changed_pixels(html: Path, tmp_path: Path) -> np.ndarray:
+    """Pixels of a recording's screenshot that differ from an empty scene with the same settings."""
     import meshcat
 
     with meshcat_server() as url:
@@ -204,10 +203,100 @@ def test_chromium_draws_the_robot(paper_html: tuple[Path, dict], tmp_path: Path)
         vis.window.zmq_socket.close(linger=0)
     empty = tmp_path / "empty.html"
     empty.write_text(empty_html)
-    a = _screenshot(paper_html[0], tmp_path / "robot.png")
+    a = _screenshot(html, tmp_path / f"{html.stem}.png")
     b = _screenshot(empty, tmp_path / "empty.png")
     assert a.shape == b.shape == (480, 640, 3)
-    changed = np.abs(a - b).max(axis=2) > 40
+    return np.abs(a - b).max(axis=2) > 40
+
+
+MISSING_MESHES_URDF = """<?xml version="1.0"?>
+<robot name="meshless">
+  <material name="orange"><color rgba="1.0 0.5 0.1 1"/></material>
+  <link name="base"><visual><geometry><mesh filename="package://gone_description/meshes/base.stl"/></geometry></visual></link>
+  <joint name="shoulder" type="revolute"><parent link="base"/><child link="upper"/><origin xyz="0 0 0.1"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="60" velocity="3"/></joint>
+  <link name="upper">
+    <inertial><origin xyz="0.25 0 0"/><mass value="1.5"/><inertia ixx="0.002" ixy="0" ixz="0" iyy="0.03" iyz="0" izz="0.03"/></inertial>
+    <visual><geometry><mesh filename="package://gone_description/meshes/upper.dae"/></geometry><material name="orange"/></visual>
+  </link>
+  <joint name="elbow" type="revolute"><parent link="upper"/><child link="fore"/><origin xyz="0.5 0 0"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="30" velocity="3"/></joint>
+  <link name="fore">
+    <inertial><origin xyz="0.2 0 0"/><mass value="0.8"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+    <visual><geometry><mesh filename="meshes/fore.stl"/></geometry></visual>
+  </link>
+</robot>
+"""
+
+
+@pytest.fixture(scope="module")
+def meshless_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("meshless")
+    urdf = folder / "meshless.urdf"
+    urdf.write_text(MISSING_MESHES_URDF)
+    return urdf
+
+
+def test_info_reports_missing_meshes_and_mimic(
+    meshless_run: Path, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    assert main(["info", str(meshless_run)]) == 0
+    out = capsys.readouterr().out
+    assert "meshes found: 0 of 3" in out and "links base, fore, upper" in out and "package://gone_description" in out
+    mimic = tmp_path / "mimic.urdf"
+    mimic.write_text(
+        MISSING_MESHES_URDF.replace(
+            '<axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="30" velocity="3"/></joint>',
+            '<axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="30" velocity="3"/>'
+            '<mimic joint="shoulder" multiplier="-0.5" offset="0.1"/></joint>',
+        )
+    )
+    assert main(["info", str(mimic), "--lock", "elbow"]) == 0
+    out = capsys.readouterr().out
+    assert "mimic joints: elbow <- shoulder" in out and "q = -0.5 q_shoulder + 0.1" in out
+    assert main(["info", str(mimic)]) == 2
+    assert "joint 'elbow' mimics 'shoulder'" in capsys.readouterr().err
+
+
+def test_a_urdf_without_its_meshes_simulates_and_records(
+    meshless_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    code = main(["simulate", "--robot", str(meshless_run), "--duration", "0.3", "--out", str(out), "--record",
+                 "--no-plots", "--quiet"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert err.count("meshes missing for links base, fore, upper") == 1  # said once, before the run
+    html = out / "motion.html"
+    cmds = _commands(html.read_text())
+    objects = [c["path"] for c in cmds if c["type"] == "set_object" and "/robot/visuals/" in c["path"]]
+    assert any("link" in p for p in objects) and any("inertia" in p for p in objects)
+    assert main(["simulate", "--robot", str(meshless_run), "--duration", "0.1", "--out", str(tmp_path / "m"),
+                 "--record", "--visual", "meshes", "--quiet"]) == 2  # fmt: skip
+    assert "cannot load the visual geometry" in capsys.readouterr().err
+    assert not (tmp_path / "m" / "result.npz").exists()  # refused before simulating
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (.ci/run installs it)")
+def test_chromium_draws_the_skeleton_of_a_meshless_urdf(meshless_run: Path, tmp_path: Path) -> None:
+    r = nb.simulate(nb.Plant(nb.load_robot(meshless_run)), nb.ModelBased(barrier=nb.LogBarrier(0.05)),
+                    nb.Sinusoid(amplitude=0.3, frequency=3.0), duration=1.0)  # fmt: skip
+    info = record(r, tmp_path / "skeleton.html")
+    shutil.copy(tmp_path / "skeleton.html", Path(tempfile.gettempdir()) / "nlinkbln-skeleton.html")
+    assert info["visual"] == "skeleton" and info["fallback_links"] == ["base", "fore", "upper"]
+    changed = _changed_pixels(tmp_path / "skeleton.html", tmp_path)
+    frac = changed.mean()
+    assert frac > 0.005, frac
+    ys, xs = np.nonzero(changed)
+    assert xs.max() - xs.min() > 0.35 * 640, (xs.min(), xs.max())
+    print(f"skeleton: {100 * frac:.2f} % of the pixels, {xs.max() - xs.min()} px of 640 wide")
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (.ci/run installs it)")
+def test_chromium_draws_the_robot(paper_html: tuple[Path, dict], tmp_path: Path) -> None:
+    changed = _changed_pixels(paper_html[0], tmp_path)
     frac = changed.mean()
     # the arm (links, masses, base) covers a visible part of the frame, not a few stray pixels
     assert frac > 0.005, frac
@@ -232,7 +321,7 @@ def test_an_unrelated_meshcat_server_is_not_counted(tmp_path: Path) -> None:
     pidfile = tmp_path / "pid"
     # the shell starts the server in the background and exits: the server is nobody's child here
     subprocess.run(
-        ["sh", "-c", f'setsid "{sys.executable}" -m meshcat.servers.zmqserver --zmq-url {url} '
+        ["sh", "-c", f'"{sys.executable}" -m meshcat.servers.zmqserver --zmq-url {url} '
          f'>/dev/null 2>&1 </dev/null & echo $! > "{pidfile}"'],
         check=True,
     )  # fmt: skip
