@@ -100,8 +100,10 @@ class Plant:
         return self.robot.n
 
     def generalized_force(self, t: float, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """D(tau) - f_dis(t) - d * dq, the force ABA receives."""
-        return self.deadzone(np.asarray(tau, dtype=float)) - self.disturbance(t, self.n) - self.damping_vector * dq
+        """sat(D(tau)) - f_dis(t) - d * dq, the force ABA receives (sat: the effort limits)."""
+        lim = self.received_limits()
+        received = np.clip(self.deadzone(np.asarray(tau, dtype=float)), -lim, lim)
+        return received - self.disturbance(t, self.n) - self.damping_vector * dq
 
     def accel(self, t: float, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """q'' of eq. (1) for the commanded torque tau (before the deadzone)."""

@@ -321,8 +321,6 @@ def simulate(
     Raises:
         ConfigurationError: Bad duration, dt, tolerances, initial state, or a start outside the bound.
     """
-    if integrator not in INTEGRATORS:
-        raise ConfigurationError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
     reference, duration, dt, q0, dq0, record_every = validate_run(
         plant,
         controller,

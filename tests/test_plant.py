@@ -62,6 +62,8 @@ def test_the_joint_receives_at_most_its_effort_limit(tmp_path) -> None:  # noqa:
     s = r.summary()
     assert s["effort_limit"] == [6.0] and s["max_abs_dtau"][0] == pytest.approx(6.0)
     assert s["saturated_fraction"] == r.saturated_fraction().tolist()
+    limited = nb.Plant(robot, deadzone=dz, disturbance=dist)
+    assert limited.generalized_force(0.0, np.zeros(1), np.array([100.0]))[0] == 6.0
     free = nb.simulate(nb.Plant(robot, deadzone=dz, disturbance=dist, saturation=False), ctrl, ref, duration=0.5)
     assert np.abs(free.dtau).max() > 6.5 and free.saturated_fraction()[0] == 0.0
     assert free.summary()["effort_limit"] == [None]

@@ -206,18 +206,13 @@ def test_a_saved_result_reruns_exactly(plant: nb.Plant, tmp_path: Path) -> None:
 def test_result_file_mode_follows_the_umask(plant: nb.Plant, tmp_path: Path) -> None:
     """Issue 9.6: result.npz gets 0666 & ~umask (mkstemp alone gives 0600)."""
     r = nb.simulate(plant, nb.StateFeedback(), duration=0.01)
-    old = os.umask(0o027)
-    try:
-        path = r.save(tmp_path / "a.npz")
-    finally:
-        os.umask(old)
-    assert stat.S_IMODE(path.stat().st_mode) == 0o640
-    old = os.umask(0o022)
-    try:
-        path = r.save(tmp_path / "b.npz")
-    finally:
-        os.umask(old)
-    assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    for mask, mode in ((0o027, 0o640), (0o022, 0o644)):
+        old = os.umask(mask)
+        try:
+            path = r.save(tmp_path / f"{mask:o}.npz")
+        finally:
+            os.umask(old)
+        assert stat.S_IMODE(path.stat().st_mode) == mode
     assert not list(tmp_path.glob("*.tmp"))
 
 
