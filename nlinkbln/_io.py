@@ -16,7 +16,7 @@ def umask() -> int:
     return mask
 
 
-def write_atomic(path: Path, write: Callable[[IO[Any]], None], *, text: bool = False) -> None:
+def write_atomic(path: Path, write: Callable[[IO[Any]], object], *, text: bool = False) -> None:
     """Call ``write(fh)`` on a temporary file beside ``path``, then rename it to ``path``.
 
     The file gets the mode an ordinary ``open()`` would give (0666 less the umask; mkstemp's
@@ -25,8 +25,12 @@ def write_atomic(path: Path, write: Callable[[IO[Any]], None], *, text: bool = F
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
         os.fchmod(fd, 0o666 & ~umask())
-        with os.fdopen(fd, "w" if text else "wb", **({"encoding": "utf-8"} if text else {})) as fh:
-            write(fh)
+        if text:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                write(fh)
+        else:
+            with os.fdopen(fd, "wb") as fb:
+                write(fb)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -160,7 +160,7 @@ class Experiment:
         if isinstance(c, OutputFeedback):
             parts.append(f"observer eps = {c.observer.eps:g}")
         dz = self.deadzone
-        dz_fields = ", ".join(f"{f.name} = {_short(getattr(dz, f.name))}" for f in dataclasses.fields(dz))
+        dz_fields = ", ".join(f"{f.name} = {_short(getattr(dz, f.name))}" for f in dataclasses.fields(dz))  # type: ignore[arg-type]
         parts.append(f"{type(dz).__name__}({dz_fields})")
         parts.append(f"disturbance amplitude {_short(self.disturbance.amplitude)}")
         ref = self.reference

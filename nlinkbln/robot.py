@@ -183,7 +183,8 @@ class RobotModel:
             locked_joints = [j for j in locked_joints if j not in set(unlocked)]
         if also_locked:
             if isinstance(locked_joints, Mapping):
-                locked_joints = {**locked_joints, **{j: None for j in also_locked if j not in locked_joints}}
+                extra: dict[str, Any] = {j: None for j in also_locked if j not in locked_joints}  # None: default pose
+                locked_joints = {**locked_joints, **extra}
             else:
                 locked_joints = [*locked_joints, *(j for j in also_locked if j not in locked_joints)]
         locked = _resolve_locked(model, locked_joints, urdf)
@@ -532,7 +533,7 @@ def load_robot(
         7
     """
     s = os.fspath(spec)
-    kw = {"unlocked": unlocked, "also_locked": also_locked}
+    kw: dict[str, Any] = {"unlocked": unlocked, "also_locked": also_locked}
     if s in BUILTIN_ROBOTS:
         return RobotModel.from_urdf(
             builtin_urdf_dir() / BUILTIN_ROBOTS[s], locked_joints=locked_joints or (), source=s, **kw

@@ -614,7 +614,7 @@ class _Loop:
         w, ix, fp, dt = self.w, self.ix, self.fp, self.dt
         model, data, qp, dqs, u, aba = self.model, self.data, self.qp, self.dqs, self.u, self.aba
         stage, fast, progress, duration = self.stage, self.fast, self.progress, self.duration
-        rbf_stage = self.rbf_stage if fast else None
+        rbf_stage: Any = self.rbf_stage if fast else None
         n = self.n
         status, message = "completed", ""
         t = 0.0
