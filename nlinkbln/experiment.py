@@ -368,6 +368,8 @@ def _short(v: Any) -> str:
             a = a[0]
     if a.ndim == 0:
         return f"{float(a):.4g}"
+    if a.ndim == 2:
+        return f"{a.shape[0]}x{a.shape[1]} matrix with diagonal [" + ", ".join(f"{x:.4g}" for x in np.diag(a)) + "]"
     return "[" + ", ".join(f"{x:.4g}" for x in a.ravel()) + "]"
 
 
