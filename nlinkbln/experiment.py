@@ -413,7 +413,8 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
 
     * Reference: per-joint sinusoids of amplitude A_i = min(0.1, 10 % of the range) [rad or
       m] at 0.5 rad/s around a nominal pose (0 inside the limits, else mid-range, kept 20 %
-      inside), staggered phases; q(0) and q'(0) on the reference (a start at rest would ask the
+      inside; where gravity there takes over half of a joint's effort limit, the seeded pose
+      of 256 in the middle of the ranges that needs the least), staggered phases; q(0) and q'(0) on the reference (a start at rest would ask the
       heavy joints for K2 |q_d'(0)| at once).
     * Bandwidth: omega = sqrt(max_i g_i / (0.25 b)) clipped to [10, 60] rad/s, where
       g_i = |G_i(q_nom)| / m_i is joint i's gravity acceleration: before the networks learn
@@ -456,6 +457,7 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
     mid = np.where(finite, 0.5 * (np.where(finite, lo, 0.0) + np.where(finite, hi, 0.0)), 0.0)
     nominal = np.where(~finite | ((lo <= 0) & (hi >= 0)), 0.0, mid)
     nominal = np.where(finite, np.clip(nominal, lo + 0.2 * rng, hi - 0.2 * rng), nominal)
+    nominal = _holdable_pose(robot, nominal, lo, hi, finite, rng)
     amp = np.minimum(0.1, 0.1 * rng)
     w_ref = 0.5
     phase = np.linspace(0.0, np.pi, n, endpoint=False)
@@ -550,6 +552,30 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
         dq0=_rounded(ref(0.0, n)[1]),
         notes=notes,
     )
+
+
+#: The share of its effort limit the gravity load at the nominal pose may take.
+HOLD_SHARE = 0.5
+
+
+def _holdable_pose(
+    robot: RobotModel, nominal: np.ndarray, lo: np.ndarray, hi: np.ndarray, finite: np.ndarray, rng: np.ndarray
+) -> np.ndarray:
+    """The nominal pose, or, when gravity there takes more than half of some joint's effort
+    limit, the pose among 256 seeded candidates in the middle 60 % of the ranges whose worst
+    joint needs the smallest share of its limit (Baxter's shoulder needs 52.9 of 50 N m at 0)."""
+    eff = np.where(np.isfinite(robot.effort_limits) & (robot.effort_limits > 0), robot.effort_limits, np.inf)
+
+    def worst(q: np.ndarray) -> float:
+        return float(np.max(np.abs(robot.gravity(q)) / eff))
+
+    if worst(nominal) <= HOLD_SHARE:
+        return nominal
+    gen = np.random.default_rng(0)
+    low = np.where(finite, lo + 0.2 * rng, -np.pi)
+    high = np.where(finite, hi - 0.2 * rng, np.pi)
+    candidates = [nominal] + [gen.uniform(low, high) for _ in range(256)]
+    return min(candidates, key=worst)
 
 
 def _rounded_matrix(a: np.ndarray) -> list[list[float]]:

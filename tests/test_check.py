@@ -73,3 +73,15 @@ def test_the_generic_design_scales_with_the_inertia(tmp_path: Path) -> None:
     np.testing.assert_allclose(np.array(a.gamma), 100 * np.array(b.gamma), rtol=1e-3)
     ra, rb = (dataclasses.replace(e, duration=0.5).run() for e in (heavy, light))
     np.testing.assert_allclose(ra.e1, rb.e1, atol=1e-3 * 0.05)  # the same motion, to 0.1 % of b
+
+
+def test_the_nominal_pose_moves_where_gravity_would_take_most_of_a_limit(tmp_path: Path) -> None:
+    """A pendulum holding 2.94 N m horizontally with a 3.5 N m limit gets a pose nearer to hanging."""
+    p = tmp_path / "weak.urdf"
+    p.write_text(_pendulum(tmp_path, 1.0).read_text().replace('effort="100.0"', 'effort="3.5"'))
+    exp = nb.Experiment.for_robot(str(p))
+    robot = exp.load_robot()
+    q0 = np.asarray(exp.reference(0.0, 1)[0])
+    assert abs(robot.gravity(np.zeros(1))[0]) > 0.8 * 3.5  # at 0 it would take 84 % of the limit
+    assert abs(robot.gravity(q0)[0]) <= 0.5 * 3.5
+    assert dataclasses.replace(exp, duration=0.3).run().status == "completed"
