@@ -46,6 +46,11 @@ _EXAMPLES = {
     "robots": "example:\n  nlinkbln robots",
     "info": "examples:\n  nlinkbln info paper-2dof\n  nlinkbln info panda --lock panda_finger_joint1 --lock panda_finger_joint2",
     "bench": "examples:\n  nlinkbln bench\n  nlinkbln bench --json --repeats 7",
+    "sweep": """examples:
+  nlinkbln sweep --robot paper-2dof --controller state-feedback --duration 1 \\
+      --grid controller.k1=2,5 --grid controller.barrier.b=0.005,0.01 --out sweep/
+  nlinkbln sweep my_sweep.toml --out sweep/     # keys: robot, controller, config, duration, seeds, [grid]
+re-running skips the points already done (same configuration and code)""",
     "check": "examples:\n  nlinkbln check ur5 panda\n  nlinkbln check --all\n  nlinkbln check my_arm.urdf --duration 5"
     "\n\nexit code 0 when every run passes, 3 when some do not",
 }
@@ -174,6 +179,22 @@ def _parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     ck.add_argument("--jobs", type=int, metavar="N", help="parallel processes (default: all cores)")
     ck.add_argument("--json", action="store_true", help="print the rows as JSON")
+
+    sw = add("sweep", "run an experiment over a grid of settings (and noise seeds) in local processes")
+    sw.add_argument("sweep_file", nargs="?", type=Path, metavar="SWEEP.toml", help="a sweep file (see the examples)")
+    sw.add_argument("--robot", help="base robot (default: paper-2dof)")
+    sw.add_argument(
+        "--controller", choices=["model-based", "state-feedback", "output-feedback", "pd"], help="base controller"
+    )
+    sw.add_argument("--config", type=Path, metavar="FILE", help="base experiment TOML")
+    sw.add_argument("--duration", type=float, metavar="T", help="seconds per point")
+    sw.add_argument(
+        "--grid", action="append", default=None, metavar="PATH=V1,V2", help="an axis by dotted field path (repeatable)"
+    )
+    sw.add_argument("--seeds", type=int, help="disturbance-noise seeds per point (default 1)")
+    sw.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (points.csv, sweep.json)")
+    sw.add_argument("--jobs", type=int, metavar="N", help="parallel processes (default: all cores)")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
 
     add("robots", "list the built-in and example-robot-data robots")
     i = add("info", "print a robot's joints: types, limits, masses")
@@ -509,8 +530,87 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0 if all(r.passed for r in rows) else EXIT_EARLY
 
 
+def _grid_value(text: str) -> Any:
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``nlinkbln sweep``."""
+    import tomllib
+
+    from .experiment import Experiment
+    from .sweep import Sweep, sweep
+
+    spec: dict[str, Any] = {}
+    if args.sweep_file is not None:
+        if not args.sweep_file.is_file():
+            raise ConfigurationError(f"sweep file {str(args.sweep_file)!r} does not exist")
+        try:
+            spec = tomllib.loads(args.sweep_file.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigurationError(f"{args.sweep_file}: not valid TOML ({exc})") from None
+        unknown = sorted(set(spec) - {"robot", "controller", "config", "duration", "seeds", "grid"})
+        if unknown:
+            raise ConfigurationError(
+                f"{args.sweep_file}: unknown key {unknown[0]!r}; the keys are robot, controller, config, duration, seeds, grid"
+            )
+    config = args.config or (Path(spec["config"]) if "config" in spec else None)
+    if config is not None:
+        if not config.is_file():
+            raise ConfigurationError(f"config file {str(config)!r} does not exist")
+        exp = Experiment.from_toml(config.read_text(), where=str(config))
+    else:
+        exp = Experiment.for_robot(
+            args.robot or spec.get("robot", "paper-2dof"),
+            controller=args.controller or spec.get("controller", "state-feedback"),
+        )
+    base = exp.to_plain()
+    duration = args.duration if args.duration is not None else spec.get("duration")
+    if duration is not None:
+        base["duration"] = float(duration)
+    grid: dict[str, list[Any]] = {k: (v if isinstance(v, list) else [v]) for k, v in spec.get("grid", {}).items()}
+    for item in args.grid or ():
+        path, sep, vals = item.partition("=")
+        if not sep or not path or not vals:
+            raise ConfigurationError(f"--grid expects PATH=V1,V2,..., got {item!r}")
+        grid[path.strip()] = [_grid_value(v.strip()) for v in vals.split(",") if v.strip()]
+    if args.jobs is not None and args.jobs < 1:
+        raise ConfigurationError(f"--jobs must be >= 1, got {args.jobs}")
+    s = Sweep(base=base, grid=grid, seeds=args.seeds if args.seeds is not None else int(spec.get("seeds", 1)))
+    total = len(s.points())
+    bar = None
+    if not args.quiet and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="point", desc="sweeping")
+    failed = [0]
+
+    def progress(row: dict[str, Any]) -> None:
+        failed[0] += row["status"] not in ("completed",)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(failed=failed[0])
+
+    t0 = time.perf_counter()
+    rows = sweep(s, args.out, jobs=args.jobs, progress=progress)
+    if bar is not None:
+        bar.close()
+    reused = sum(bool(r.get("reused")) for r in rows)
+    print(
+        f"nlinkbln: {len(rows)} points ({reused} reused, {failed[0]} not completed) in {time.perf_counter() - t0:.1f} s; "
+        f"wrote {args.out}/points.csv"
+    )
+    return 0
+
+
 _COMMANDS = {
     "simulate": cmd_simulate,
+    "sweep": cmd_sweep,
     "check": cmd_check,
     "reproduce": cmd_reproduce,
     "record": cmd_record,

@@ -1,0 +1,297 @@
+"""Sweeps: many runs of one experiment over a grid of settings, seeds and random samples.
+
+``nlinkbln sweep`` and :func:`sweep`. A sweep is a base :class:`~nlinkbln.experiment.Experiment`
+plus axes over its fields by dotted path (``controller.k1``, ``controller.barrier.b``,
+``duration``, ...), with two special axes: ``robot`` (each robot gets its own defaults, then the
+other axes apply) and ``controller`` (the kind: ``state-feedback``, ...). ``seeds = N`` repeats
+every point with disturbance-noise seeds 0..N-1. Points run in a local process pool; each point
+writes ``DIR/points/<key>/result.npz`` and ``summary.json``, and a point whose key (its whole
+configuration and the package's source hash) is already done is not run again, so an
+interrupted sweep resumes. Results: ``DIR/points.csv`` (one row per point), ``DIR/sweep.json``
+(the definition and versions) and figures chosen from the sweep's shape.
+
+Not here yet (issue 13): execution on a Dask cluster and model error as an axis.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import hashlib
+import itertools
+import json
+import multiprocessing as mp
+import os
+import time
+import traceback
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._checks import output_dir
+from .exceptions import ConfigurationError, NlinkblnError
+
+__all__ = ["COLUMNS", "Sweep", "sweep"]
+
+#: points.csv's columns after the varied fields.
+COLUMNS = (
+    "seed",
+    "status",
+    "max_e1_over_b",
+    "rms_e1",
+    "max_dtau_over_limit",
+    "saturated_fraction",
+    "wall_seconds",
+    "error",
+)
+
+
+@dataclass
+class Sweep:
+    """A sweep's definition.
+
+    Attributes:
+        base: The base experiment as a plain dict (:meth:`Experiment.to_plain
+            <nlinkbln.experiment.Experiment.to_plain>`).
+        grid: Dotted path -> list of values; every combination is a point.
+        seeds: Each point is run with disturbance-noise seeds 0..seeds-1 (needs noise in the base).
+    """
+
+    base: dict[str, Any]
+    grid: dict[str, list[Any]] = field(default_factory=dict)
+    seeds: int = 1
+
+    def __post_init__(self) -> None:
+        if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
+            raise ConfigurationError(f"seeds must be a whole number >= 1, got {self.seeds!r}")
+        for path, values in self.grid.items():
+            if not isinstance(values, list) or not values:
+                raise ConfigurationError(f"grid axis {path!r} needs a non-empty list of values, got {values!r}")
+        noise = self.grid.get("disturbance.noise_std", [self.base.get("disturbance", {}).get("noise_std", 0.0)])
+        if self.seeds > 1 and not all(isinstance(v, (int, float)) and v > 0 for v in noise):
+            raise ConfigurationError(
+                "seeds vary the disturbance noise, but the base has none; add a noise level, e.g. "
+                "--grid disturbance.noise_std=0.3"
+            )
+
+    def points(self) -> list[dict[str, Any]]:
+        """Every point as {"values": {path: value}, "seed": s, "experiment": plain dict}, validated.
+
+        Raises:
+            ConfigurationError: A point's settings are not valid (names the point and the field).
+        """
+        from .experiment import Experiment
+
+        axes = list(self.grid)
+        out = []
+        for combo in itertools.product(*(self.grid[a] for a in axes)):
+            values = dict(zip(axes, combo, strict=True))
+            for seed in range(self.seeds):
+                label = ", ".join(f"{k}={v}" for k, v in values.items()) + (f", seed={seed}" if self.seeds > 1 else "")
+                plain = _point_plain(self.base, values, seed if self.seeds > 1 else None, label)
+                try:
+                    Experiment.from_plain(plain, where=f"point ({label})").build()
+                except NlinkblnError as exc:
+                    raise ConfigurationError(f"point ({label}): {exc}") from None
+                out.append({"values": values, "seed": seed, "experiment": plain, "label": label})
+        return out
+
+    def to_plain(self) -> dict[str, Any]:
+        """The definition as a plain dict (what sweep.json holds)."""
+        return {"base": self.base, "grid": self.grid, "seeds": self.seeds}
+
+
+def _point_plain(base: dict[str, Any], values: dict[str, Any], seed: int | None, label: str) -> dict[str, Any]:
+    from .experiment import Experiment
+
+    plain = copy.deepcopy(base)
+    if "robot" in values or "controller" in values:
+        kind = values.get("controller", _kind_of(plain))
+        robot = values.get("robot", plain.get("robot", "paper-2dof"))
+        try:
+            plain = Experiment.for_robot(str(robot), controller=str(kind)).to_plain()
+        except NlinkblnError as exc:
+            raise ConfigurationError(f"point ({label}): {exc}") from None
+        plain["duration"] = base.get("duration", plain["duration"])
+    for path, value in values.items():
+        if path in ("robot", "controller"):
+            continue
+        _set(plain, path, value, label)
+    if seed is not None:
+        plain.setdefault("disturbance", {})["seed"] = seed
+    return plain
+
+
+def _kind_of(plain: dict[str, Any]) -> str:
+    from .controllers import CONTROLLERS
+
+    t = plain.get("controller", {}).get("type")
+    return next((k for k, cls in CONTROLLERS.items() if cls.__name__ == t), "state-feedback")
+
+
+def _set(plain: dict[str, Any], path: str, value: Any, label: str) -> None:
+    keys = path.split(".")
+    node: Any = plain
+    for k in keys[:-1]:
+        if not isinstance(node, dict) or k not in node:
+            raise ConfigurationError(f"point ({label}): field {path!r} does not exist (no {k!r}); see --print-config")
+        node = node[k]
+    if not isinstance(node, dict) or keys[-1] not in node:
+        raise ConfigurationError(f"point ({label}): field {path!r} does not exist; see --print-config for the fields")
+    node[keys[-1]] = value
+
+
+def _key(plain: dict[str, Any]) -> str:
+    from .result import source_hash
+
+    doc = json.dumps({"experiment": plain, "source": source_hash()}, sort_keys=True, default=str)
+    return hashlib.sha256(doc.encode()).hexdigest()[:16]
+
+
+def _run_point(args: tuple[dict[str, Any], str]) -> dict[str, Any]:
+    """Run one point (in a worker): write its result and summary, return the points.csv row."""
+    from .experiment import Experiment
+
+    point, out = args
+    key = _key(point["experiment"])
+    folder = Path(out) / "points" / key
+    done = folder / "summary.json"
+    if done.is_file():
+        return {**json.loads(done.read_text()), "reused": True}
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {"key": key, "values": point["values"], "seed": point["seed"]}
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = Experiment.from_plain(point["experiment"]).run()
+        lim = r.effort_limits()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            over = np.where(np.isfinite(lim), np.abs(r.dtau).max(axis=0) / lim, 0.0)
+        row.update(
+            status=r.status,
+            max_e1_over_b=float((r.max_abs_e1() / r.bound).max()),
+            rms_e1=float(np.sqrt(np.mean(r.e1**2))),
+            max_dtau_over_limit=float(over.max()),
+            saturated_fraction=float(r.saturated_fraction().max()),
+            error="",
+        )
+        folder.mkdir(parents=True, exist_ok=True)
+        r.save(folder / "result.npz")
+    except Exception as exc:  # a failing point records its error and the sweep goes on
+        row.update(status="error", max_e1_over_b=None, rms_e1=None, max_dtau_over_limit=None,
+                   saturated_fraction=None, error=" ".join(f"{type(exc).__name__}: {exc}".split()))  # fmt: skip
+        if not isinstance(exc, NlinkblnError):
+            row["traceback"] = traceback.format_exc(limit=3)
+    row["wall_seconds"] = time.perf_counter() - t0
+    if row["status"] != "error":
+        tmp = done.with_suffix(".tmp")
+        tmp.write_text(json.dumps(row, default=str))
+        os.replace(tmp, done)
+    return row
+
+
+def sweep(
+    spec: Sweep,
+    out: str | os.PathLike[str],
+    *,
+    jobs: int | None = None,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run every point of ``spec`` in ``jobs`` local processes; write points.csv, sweep.json, figures.
+
+    Returns:
+        The rows of points.csv (as dicts), in the order of :meth:`Sweep.points`.
+    """
+    from .result import package_versions
+
+    folder = output_dir("out", out)
+    points = spec.points()  # validated before anything runs
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "sweep.json").write_text(
+        json.dumps(
+            {"sweep": spec.to_plain(), "points": len(points), "versions": package_versions()}, indent=2, default=str
+        )
+    )
+    jobs = max(1, min(jobs or os.cpu_count() or 1, len(points)))
+    tasks = [(p, str(folder)) for p in points]
+    rows: list[dict[str, Any]] = []
+    if jobs == 1:
+        for t in tasks:
+            rows.append(_run_point(t))
+            if progress:
+                progress(rows[-1])
+    else:
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+        with ctx.Pool(jobs) as pool:
+            for row in pool.imap(_run_point, tasks):
+                rows.append(row)
+                if progress:
+                    progress(row)
+    _write_csv(folder / "points.csv", list(spec.grid), rows)
+    _figures(folder, spec, rows)
+    return rows
+
+
+def _write_csv(path: Path, axes: Sequence[str], rows: list[dict[str, Any]]) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow([*axes, *COLUMNS])
+        for r in rows:
+            vals = [r["values"].get(a) for a in axes]
+            w.writerow(
+                [
+                    *vals,
+                    *(
+                        ("" if r.get(c) is None else (f"{r[c]:.6g}" if isinstance(r[c], float) else r[c]))
+                        for c in COLUMNS
+                    ),
+                ]
+            )
+
+
+def _figures(folder: Path, spec: Sweep, rows: list[dict[str, Any]]) -> None:
+    """A heatmap of max |e1|/b over the first two grid axes (mean over seeds), failures marked."""
+    axes = [a for a, v in spec.grid.items() if len(v) > 1]
+    if len(axes) < 2:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ax_x, ax_y = axes[0], axes[1]
+    xs, ys = spec.grid[ax_x], spec.grid[ax_y]
+    grid = np.full((len(ys), len(xs)), np.nan)
+    failed = np.zeros_like(grid, dtype=bool)
+    for r in rows:
+        i, j = ys.index(r["values"][ax_y]), xs.index(r["values"][ax_x])
+        v = r.get("max_e1_over_b")
+        if r["status"] != "completed" or v is None:
+            failed[i, j] = True
+        if v is not None:
+            grid[i, j] = np.nanmax([grid[i, j], v])
+    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    im = ax.imshow(
+        grid,
+        origin="lower",
+        cmap="viridis",
+        vmin=0.0,
+        vmax=max(1.0, float(np.nanmax(grid)) if np.isfinite(grid).any() else 1.0),
+    )
+    ax.set_xticks(range(len(xs)), [str(x) for x in xs])
+    ax.set_yticks(range(len(ys)), [str(y) for y in ys])
+    ax.set_xlabel(ax_x)
+    ax.set_ylabel(ax_y)
+    for i in range(len(ys)):
+        for j in range(len(xs)):
+            txt = "fail" if failed[i, j] else ("" if np.isnan(grid[i, j]) else f"{grid[i, j]:.2f}")
+            ax.text(j, i, txt, ha="center", va="center", color="white" if failed[i, j] else "black", fontsize=8)
+    fig.colorbar(im, ax=ax, label="max |e1| / b (worst over seeds)")
+    ax.set_title("where the bound holds (< 1) and fails")
+    fig.tight_layout()
+    fig.savefig(folder / "heatmap.png", dpi=130)
+    plt.close(fig)

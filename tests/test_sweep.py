@@ -1,0 +1,65 @@
+"""Sweeps in local processes: points.csv, resume, validation, seeds and the robot axis."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+
+import nlinkbln as nb
+from nlinkbln.cli import main
+from nlinkbln.sweep import COLUMNS, Sweep, sweep
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_grid_writes_points_and_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["sweep", "--duration", "0.1", "--grid", "controller.k1=2,5", "--grid", "controller.barrier.b=0.005,0.01",
+            "--out", str(tmp_path), "--jobs", "2", "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    assert "4 points (0 reused" in capsys.readouterr().out
+    rows = _rows(tmp_path / "points.csv")
+    assert list(rows[0]) == ["controller.k1", "controller.barrier.b", *COLUMNS]
+    assert [(r["controller.k1"], r["controller.barrier.b"]) for r in rows] == [
+        ("2", "0.005"), ("2", "0.01"), ("5", "0.005"), ("5", "0.01")
+    ]  # fmt: skip
+    assert all(r["status"] == "completed" and 0 < float(r["max_e1_over_b"]) < 1 for r in rows)
+    # the saved runs are the points' experiments
+    for folder in (tmp_path / "points").iterdir():
+        r = nb.SimulationResult.load(folder / "result.npz")
+        assert r.config["experiment"]["controller"]["k1"] in (2, 5)
+    assert (tmp_path / "heatmap.png").stat().st_size > 1000 and (tmp_path / "sweep.json").is_file()
+    before = (tmp_path / "points.csv").read_text()
+    assert main(args) == 0
+    assert "4 points (4 reused" in capsys.readouterr().out
+    assert (tmp_path / "points.csv").read_text() == before  # the same numbers, nothing re-run
+
+
+def test_a_bad_point_is_one_line_before_anything_runs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["sweep", "--grid", "controller.nope=1,2", "--out", str(tmp_path / "s"), "--quiet"])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "point (controller.nope=1)" in err and "'controller.nope' does not exist" in err
+    code = main(["sweep", "--grid", "controller.k1=-1,2", "--out", str(tmp_path / "s"), "--quiet"])
+    assert code == 2 and "point (controller.k1=-1)" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
+    code = main(["sweep", "--seeds", "2", "--out", str(tmp_path / "s"), "--quiet"])
+    assert code == 2 and "the base has none" in capsys.readouterr().err
+
+
+def test_seeds_vary_the_noise_and_robots_get_their_own_defaults(tmp_path: Path, prismatic_urdf: Path) -> None:
+    base = nb.Experiment.for_robot("paper-2dof").to_plain()
+    base["duration"] = 0.1
+    s = Sweep(base=base, grid={"disturbance.noise_std": [1.0]}, seeds=2)
+    rows = sweep(s, tmp_path / "seeds", jobs=1)
+    assert [r["seed"] for r in rows] == [0, 1] and rows[0]["rms_e1"] != rows[1]["rms_e1"]
+    s = Sweep(base=base, grid={"robot": ["paper-2dof", str(prismatic_urdf)], "controller": ["pd"]})
+    pts = s.points()
+    assert [p["experiment"]["controller"]["type"] for p in pts] == ["PDGravity", "PDGravity"]
+    assert pts[1]["experiment"]["robot"] == str(prismatic_urdf) and pts[1]["experiment"]["duration"] == 0.1
+    rows = sweep(s, tmp_path / "robots", jobs=2)
+    assert [r["status"] for r in rows] == ["completed", "completed"]
