@@ -6,9 +6,10 @@ Used by ``nlinkbln bench``. Timings are figures to read, never asserted by tests
 from __future__ import annotations
 
 import statistics
+import time
 from typing import Any
 
-__all__ = ["BENCH_CASES", "run_bench", "run_integrator_bench"]
+__all__ = ["BENCH_CASES", "run_bench", "run_integrator_bench", "run_sweep_bench"]
 
 PANDA_FINGERS = ("panda_finger_joint1", "panda_finger_joint2")
 
@@ -146,4 +147,35 @@ def run_integrator_bench(
             row[f"{name}_steps_per_sim_s"] = round(r.steps / duration)
         row["speedup"] = round(row["rk4_s_per_sim_s"] / row["adaptive_s_per_sim_s"], 2)
         rows.append(row)
+    return rows
+
+
+def run_sweep_bench(*, workers: tuple[int, ...] = (1, 2), duration: float = 2.0) -> list[dict[str, Any]]:
+    """Points per minute of a 16-point sweep (paper-2dof, k1 x b, ``duration`` s each) per worker count.
+
+    Each count runs the whole grid afresh in a local process pool (nothing reused). Returns
+    one dict per count: ``workers``, ``seconds``, ``points_per_minute``, ``efficiency``
+    (points per minute over the single worker's, divided by the workers).
+    """
+    import tempfile
+
+    from .experiment import Experiment
+    from .sweep import Sweep, sweep
+
+    base = Experiment.for_robot("paper-2dof").to_plain()
+    base["duration"] = duration
+    spec = Sweep(
+        base=base, grid={"controller.k1": [2.0, 3.0, 5.0, 8.0], "controller.barrier.b": [0.004, 0.005, 0.01, 0.02]}
+    )
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        sweep(spec, f"{tmp}/warm", jobs=1)  # compiled kernels on disk before timing
+        for k in workers:
+            t0 = time.perf_counter()
+            sweep(spec, f"{tmp}/w{k}", jobs=k)
+            sec = time.perf_counter() - t0
+            rows.append({"workers": k, "seconds": round(sec, 2), "points_per_minute": round(16 * 60 / sec, 1)})
+    one = rows[0]["points_per_minute"]
+    for r in rows:
+        r["efficiency"] = round(r["points_per_minute"] / one / r["workers"], 2)
     return rows

@@ -194,6 +194,8 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--seeds", type=int, help="disturbance-noise seeds per point (default 1)")
     sw.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (points.csv, sweep.json)")
     sw.add_argument("--jobs", type=int, metavar="N", help="parallel processes (default: all cores)")
+    sw.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask distributed scheduler")
+    sw.add_argument("--dask-local", type=int, metavar="N", help="start a Dask LocalCluster of N worker processes")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
 
     add("robots", "list the built-in and example-robot-data robots")
@@ -208,9 +210,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=int, default=20000, help="RK4 steps per repeat")
     b.add_argument(
         "--what",
-        choices=["steps", "integrators", "all"],
+        choices=["steps", "integrators", "sweep", "all"],
         default="all",
-        help="us per RK4 step, the two integrators at equal accuracy, or both (default)",
+        help="us per RK4 step, the two integrators at equal accuracy, sweep points per minute, or all (default)",
     )
     return p
 
@@ -489,6 +491,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 "(wall seconds per simulated second, median of 3 runs of 1 s, each integrator at its coarsest setting "
                 "whose e1 stays within 1e-3 b of an rtol = 1e-10 reference at every 1 ms record)"
             )
+    if args.what in ("sweep", "all"):
+        from .bench import run_sweep_bench
+
+        out["sweep"] = rows = run_sweep_bench()
+        if not args.json:
+            print("\nsweep: 16 points (paper-2dof, k1 x b, 2 s each), local process pool")
+            for r in rows:
+                print(
+                    f"  {r['workers']} worker(s): {r['seconds']:.1f} s, {r['points_per_minute']:.0f} points/min, "
+                    f"speed-up {r['efficiency'] * r['workers']:.2f} (efficiency {r['efficiency']:.2f})"
+                )
     if args.json:
         print(json.dumps(out, indent=2))
     return 0
@@ -597,7 +610,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             bar.set_postfix(failed=failed[0])
 
     t0 = time.perf_counter()
-    rows = sweep(s, args.out, jobs=args.jobs, progress=progress)
+    rows = sweep(s, args.out, jobs=args.jobs, scheduler=args.scheduler, dask_local=args.dask_local, progress=progress)
     if bar is not None:
         bar.close()
     reused = sum(bool(r.get("reused")) for r in rows)

@@ -48,6 +48,8 @@ _TOP_KEYS = (
     "disturbance",
     "damping",
     "saturation",
+    "model_error",
+    "model_error_seed",
     "reference",
     "notes",
 )
@@ -61,7 +63,8 @@ class Experiment:
         robot: Built-in name, example-robot-data name, or URDF path.
         locked_joints: Joints frozen (names, or name -> position).
         controller: A controller object.
-        deadzone, disturbance, damping, saturation: The plant (see :class:`~nlinkbln.plant.Plant`).
+        deadzone, disturbance, damping, saturation, model_error, model_error_seed: The plant
+            (see :class:`~nlinkbln.plant.Plant`).
         reference: The desired trajectory.
         duration: Simulated time [s].
         integrator: ``"adaptive"`` (error-controlled Dormand-Prince 5(4), the default) or
@@ -82,6 +85,8 @@ class Experiment:
     disturbance: Disturbance = field(default_factory=Disturbance.paper)
     damping: Any = True
     saturation: bool = True
+    model_error: float = 0.0
+    model_error_seed: int = 0
     reference: Reference = field(default_factory=Sinusoid.paper)
     duration: float = 20.0
     integrator: str = "adaptive"
@@ -186,6 +191,8 @@ class Experiment:
             disturbance=self.disturbance,
             damping=self.damping,
             saturation=self.saturation,
+            model_error=self.model_error,
+            model_error_seed=self.model_error_seed,
         )
         from .simulate import validate_run
 
@@ -337,6 +344,8 @@ class Experiment:
             disturbance=from_plain(plant["disturbance"], where="result.config.plant.disturbance"),
             damping=plant.get("damping", True),
             saturation=plant.get("saturation", False),
+            model_error=plant.get("model_error", 0.0),
+            model_error_seed=plant.get("model_error_seed", 0),
             reference=from_plain(ref, where="result.config.reference"),
             duration=cfg["duration"],
             integrator=cfg.get("integrator", "rk4"),

@@ -39,6 +39,10 @@ class Plant:
         disturbance: f_dis (default: the paper's).
         damping: True (the URDF's), False (none) or one value per joint [N m s/rad].
         saturation: Clip the received torque at the effort limits (default True).
+        model_error: The plant's link masses and rotational inertias are the URDF's times
+            (1 + model_error u_k), u_k uniform in [-1, 1] per link, seeded by ``model_error_seed``;
+            the model-based controller keeps the nominal model (0: none, the default).
+        model_error_seed: Seed of the per-link factors.
     """
 
     robot: RobotModel
@@ -46,6 +50,8 @@ class Plant:
     disturbance: Disturbance = field(default_factory=Disturbance.paper)
     damping: Any = True
     saturation: bool = True
+    model_error: float = 0.0
+    model_error_seed: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.deadzone, Deadzone):
@@ -66,6 +72,17 @@ class Plant:
         # validate per-joint lengths now, not in the loop
         self.deadzone.params(n)
         self.disturbance.params(n)
+        if not (isinstance(self.model_error, (int, float)) and 0.0 <= float(self.model_error) < 1.0):
+            raise ConfigurationError(f"model_error must be in [0, 1), got {self.model_error!r}")
+        self.true_robot = (
+            self.robot
+            if self.model_error == 0
+            else self.robot.with_scaled_inertias(
+                1.0
+                + float(self.model_error)
+                * np.random.default_rng(int(self.model_error_seed)).uniform(-1, 1, self.robot.model.njoints - 1)
+            )
+        )
         eff = np.asarray(self.robot.effort_limits, dtype=float)
         self.effort_vector = np.where(np.isfinite(eff) & (eff > 0), eff, np.inf)
 
@@ -107,7 +124,7 @@ class Plant:
 
     def accel(self, t: float, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """q'' of eq. (1) for the commanded torque tau (before the deadzone)."""
-        return self.robot.forward_dynamics(q, dq, self.generalized_force(t, dq, tau))
+        return self.true_robot.forward_dynamics(q, dq, self.generalized_force(t, dq, tau))
 
     def config(self) -> dict[str, Any]:
         """Everything needed to rebuild the plant (robot spec included)."""
@@ -120,5 +137,7 @@ class Plant:
             "disturbance": to_plain(self.disturbance),
             "damping": damping,
             "saturation": self.saturation,
+            "model_error": self.model_error,
+            "model_error_seed": self.model_error_seed,
             "effort_limits": [float(e) if np.isfinite(e) else None for e in self.effort_vector],
         }

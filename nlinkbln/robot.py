@@ -7,6 +7,7 @@ conversion stays inside this module (:meth:`RobotModel.to_pinocchio`).
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.resources
 import math
 import os
@@ -344,6 +345,17 @@ class RobotModel:
             return full, geom
         model, geoms = pin.buildReducedModel(full, [geom], *_lock_arguments(full, self.locked_joints))
         return model, geoms[0]
+
+    def with_scaled_inertias(self, factors: Any) -> RobotModel:
+        """A copy whose body k (after locking) has mass and rotational inertia times factors[k]."""
+        f = np.asarray(factors, dtype=float)
+        if f.shape != (self.model.njoints - 1,) or np.any(~(f > 0)):
+            raise RobotModelError(f"need {self.model.njoints - 1} positive factors, got {f.tolist()}")
+        model = self.model.copy()
+        for k in range(1, model.njoints):
+            inertia = model.inertias[k]
+            model.inertias[k] = pin.Inertia(inertia.mass * f[k - 1], inertia.lever, inertia.inertia * f[k - 1])
+        return dataclasses.replace(self, model=model)
 
     def missing_mesh_links(self) -> list[str]:
         """Links whose visual meshes do not resolve (their recording falls back to the skeleton)."""

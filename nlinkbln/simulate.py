@@ -244,7 +244,7 @@ def evaluate(
         "qd": aux[K.A_QD],
         "dqd": aux[K.A_DQD],
         "fdis": aux[K.A_FDIS],
-        "ddq": pin.aba(robot.model, robot.data, qp, dq, u).copy(),
+        "ddq": pin.aba(plant.true_robot.model, plant.true_robot.data, qp, dq, u).copy(),
         "zdot": w[ks + 2 * n : ks + 2 * n + nz].copy(),
     }
 
@@ -539,7 +539,9 @@ class _Loop:
         self.accepted = 0
         self.rejected = 0
         self.stop_unconstrained = False
-        model, data = robot.model, robot.data
+        model, data = robot.model, robot.data  # the nominal model: the model-based law's M, C, G
+        truth = plant.true_robot  # the plant's (its inertias off by the model error, if any)
+        pmodel, pdata = truth.model, truth.data
         ys = ix[K.W_YS]
         self.qp = qp = w[ix[K.W_QP] : ix[K.W_QP] + robot.model.nq]
         self.dqs = dqs = w[ys + n : ys + 2 * n]
@@ -557,7 +559,7 @@ class _Loop:
         dal = w[ix[K.W_T] + K.T_DAL * n : ix[K.W_T] + (K.T_DAL + 1) * n]
         # the arrays Pinocchio returns in the loop, checked once against the compiled signatures
         q_pin, dq0 = qp.copy(), dqs.copy()
-        ddq0 = aba(model, data, q_pin, dq0, u.copy())
+        ddq0 = aba(pmodel, pdata, q_pin, dq0, u.copy())
         R0 = rnea(model, data, q_pin, dq0, dq0) if not pd_mode else grav(model, data, q_pin)
         C0 = cor(model, data, q_pin, dq0) if not pd_mode else no_c
         if model_mode:
@@ -581,11 +583,11 @@ class _Loop:
                     flag |= model_stage(s, t, h, w, ix, fp, rnea(model, data, qp, dqs, dal), cor(model, data, qp, dqs))
             else:
                 flag = rbf_stage(s, t, h, w, ix, fp, ddq)
-            return flag, aba(model, data, qp, dqs, u)
+            return flag, aba(pmodel, pdata, qp, dqs, u)
 
         self.stage = stage
         self.aba = aba
-        self.model, self.data = model, data
+        self.model, self.data = pmodel, pdata  # the loops' own ABA calls integrate the true plant
 
     # ------------------------------------------------------------ diagnostics
     def _worst_joint(self, e1: np.ndarray) -> tuple[str, float]:

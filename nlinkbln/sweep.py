@@ -2,7 +2,8 @@
 
 ``nlinkbln sweep`` and :func:`sweep`. A sweep is a base :class:`~nlinkbln.experiment.Experiment`
 plus axes over its fields by dotted path (``controller.k1``, ``controller.barrier.b``,
-``duration``, ...), with two special axes: ``robot`` (each robot gets its own defaults, then the
+``duration``, ``model_error`` and ``model_error_seed`` for the plant's inertia error, ...),
+with two special axes: ``robot`` (each robot gets its own defaults, then the
 other axes apply) and ``controller`` (the kind: ``state-feedback``, ...). ``seeds = N`` repeats
 every point with disturbance-noise seeds 0..N-1. Points run in a local process pool; each point
 writes ``DIR/points/<key>/result.npz`` and ``summary.json``, and a point whose key (its whole
@@ -10,7 +11,9 @@ configuration and the package's source hash) is already done is not run again, s
 interrupted sweep resumes. Results: ``DIR/points.csv`` (one row per point), ``DIR/sweep.json``
 (the definition and versions) and figures chosen from the sweep's shape.
 
-Not here yet (issue 13): execution on a Dask cluster and model error as an axis.
+Points run in a local process pool by default, or on a Dask distributed cluster
+(``scheduler=`` an address, or ``dask_local=N`` for a LocalCluster); lost workers' points are
+retried by Dask, and a worker that cannot reach the out folder returns its result compressed.
 """
 
 from __future__ import annotations
@@ -88,13 +91,15 @@ class Sweep:
 
         axes = list(self.grid)
         out = []
+        robots: dict[str, Any] = {}
         for combo in itertools.product(*(self.grid[a] for a in axes)):
             values = dict(zip(axes, combo, strict=True))
             for seed in range(self.seeds):
                 label = ", ".join(f"{k}={v}" for k, v in values.items()) + (f", seed={seed}" if self.seeds > 1 else "")
                 plain = _point_plain(self.base, values, seed if self.seeds > 1 else None, label)
                 try:
-                    Experiment.from_plain(plain, where=f"point ({label})").build()
+                    exp = Experiment.from_plain(plain, where=f"point ({label})")
+                    exp.build(_robot(exp, robots))
                 except NlinkblnError as exc:
                     raise ConfigurationError(f"point ({label}): {exc}") from None
                 out.append({"values": values, "seed": seed, "experiment": plain, "label": label})
@@ -103,6 +108,17 @@ class Sweep:
     def to_plain(self) -> dict[str, Any]:
         """The definition as a plain dict (what sweep.json holds)."""
         return {"base": self.base, "grid": self.grid, "seeds": self.seeds}
+
+
+_ROBOTS: dict[str, Any] = {}  # loaded robots of this process, by spec and locks
+
+
+def _robot(exp: Any, cache: dict[str, Any] = _ROBOTS) -> Any:
+    """The experiment's robot, loaded once per process (points share it)."""
+    key = json.dumps([exp.robot, exp.locked_joints], sort_keys=True, default=str)
+    if key not in cache:
+        cache[key] = exp.load_robot()
+    return cache[key]
 
 
 def _point_plain(base: dict[str, Any], values: dict[str, Any], seed: int | None, label: str) -> dict[str, Any]:
@@ -153,7 +169,11 @@ def _key(plain: dict[str, Any]) -> str:
 
 
 def _run_point(args: tuple[dict[str, Any], str]) -> dict[str, Any]:
-    """Run one point (in a worker): write its result and summary, return the points.csv row."""
+    """Run one point (in a worker): write its result and summary, return the points.csv row.
+
+    A worker that cannot reach the out folder (no shared storage) returns the result file
+    compressed in the row (``npz``) and the client writes it.
+    """
     from .experiment import Experiment
 
     point, out = args
@@ -162,12 +182,14 @@ def _run_point(args: tuple[dict[str, Any], str]) -> dict[str, Any]:
     done = folder / "summary.json"
     if done.is_file():
         return {**json.loads(done.read_text()), "reused": True}
+    shared = Path(out).is_dir() and os.access(out, os.W_OK)
     t0 = time.perf_counter()
     row: dict[str, Any] = {"key": key, "values": point["values"], "seed": point["seed"]}
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            r = Experiment.from_plain(point["experiment"]).run()
+            exp = Experiment.from_plain(point["experiment"])
+            r = exp.run(robot=_robot(exp))
         lim = r.effort_limits()
         with np.errstate(divide="ignore", invalid="ignore"):
             over = np.where(np.isfinite(lim), np.abs(r.dtau).max(axis=0) / lim, 0.0)
@@ -179,18 +201,42 @@ def _run_point(args: tuple[dict[str, Any], str]) -> dict[str, Any]:
             saturated_fraction=float(r.saturated_fraction().max()),
             error="",
         )
-        folder.mkdir(parents=True, exist_ok=True)
-        r.save(folder / "result.npz")
+        if shared:
+            folder.mkdir(parents=True, exist_ok=True)
+            r.save(folder / "result.npz")
+        else:
+            import tempfile
+            import zlib
+
+            with tempfile.TemporaryDirectory() as tmp:
+                row["npz"] = zlib.compress(r.save(Path(tmp) / "result.npz").read_bytes())
     except Exception as exc:  # a failing point records its error and the sweep goes on
         row.update(status="error", max_e1_over_b=None, rms_e1=None, max_dtau_over_limit=None,
                    saturated_fraction=None, error=" ".join(f"{type(exc).__name__}: {exc}".split()))  # fmt: skip
         if not isinstance(exc, NlinkblnError):
             row["traceback"] = traceback.format_exc(limit=3)
     row["wall_seconds"] = time.perf_counter() - t0
-    if row["status"] != "error":
-        tmp = done.with_suffix(".tmp")
-        tmp.write_text(json.dumps(row, default=str))
-        os.replace(tmp, done)
+    if row["status"] != "error" and shared:
+        _mark_done(done, row)
+    return row
+
+
+def _mark_done(done: Path, row: dict[str, Any]) -> None:
+    tmp = done.with_suffix(".tmp")
+    tmp.write_text(json.dumps({k: v for k, v in row.items() if k != "npz"}, default=str))
+    os.replace(tmp, done)
+
+
+def _store(folder: Path, row: dict[str, Any]) -> dict[str, Any]:
+    """Write a result a worker sent back compressed (it could not reach the out folder)."""
+    import zlib
+
+    blob = row.pop("npz", None)
+    if blob is not None:
+        d = folder / "points" / row["key"]
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "result.npz").write_bytes(zlib.decompress(blob))
+        _mark_done(d / "summary.json", row)
     return row
 
 
@@ -199,9 +245,22 @@ def sweep(
     out: str | os.PathLike[str],
     *,
     jobs: int | None = None,
+    scheduler: str | None = None,
+    dask_local: int | None = None,
+    retries: int = 2,
     progress: Callable[[dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every point of ``spec`` in ``jobs`` local processes; write points.csv, sweep.json, figures.
+    """Run every point of ``spec``; write points.csv, sweep.json and figures into ``out``.
+
+    Args:
+        spec: The :class:`Sweep`.
+        out: Output folder.
+        jobs: Local processes (default: all cores), without ``scheduler`` or ``dask_local``.
+        scheduler: A Dask distributed scheduler's address (``tcp://HOST:PORT``): the points run
+            on its workers (``pip install nlinkbln[dask]``).
+        dask_local: Start a Dask ``LocalCluster`` with this many worker processes instead.
+        retries: Dask retries of a point whose worker was lost.
+        progress: Called with each row as it finishes.
 
     Returns:
         The rows of points.csv (as dicts), in the order of :meth:`Sweep.points`.
@@ -217,9 +276,11 @@ def sweep(
         )
     )
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(points)))
-    tasks = [(p, str(folder)) for p in points]
+    tasks = [(p, str(folder.resolve())) for p in points]
     rows: list[dict[str, Any]] = []
-    if jobs == 1:
+    if scheduler is not None or dask_local is not None:
+        rows = _on_dask(tasks, folder, scheduler, dask_local, retries, progress)
+    elif jobs == 1:
         for t in tasks:
             rows.append(_run_point(t))
             if progress:
@@ -234,6 +295,53 @@ def sweep(
     _write_csv(folder / "points.csv", list(spec.grid), rows)
     _figures(folder, spec, rows)
     return rows
+
+
+def _on_dask(
+    tasks: list[tuple[dict[str, Any], str]],
+    folder: Path,
+    scheduler: str | None,
+    dask_local: int | None,
+    retries: int,
+    progress: Callable[[dict[str, Any]], None] | None,
+) -> list[dict[str, Any]]:
+    """Map the points over a Dask cluster; rows come back in the points' order."""
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise ConfigurationError(
+            "running on Dask needs the distributed package: pip install 'nlinkbln[dask]'"
+        ) from None
+    cluster = None
+    try:
+        if dask_local is not None:
+            if dask_local < 1:
+                raise ConfigurationError(f"dask_local must be >= 1 worker, got {dask_local}")
+            cluster = LocalCluster(n_workers=dask_local, threads_per_worker=1, processes=True, dashboard_address=None)
+            client = Client(cluster)
+        else:
+            try:
+                client = Client(scheduler, timeout=10)
+            except OSError as exc:
+                raise ConfigurationError(f"cannot reach the Dask scheduler {scheduler!r}: {exc}") from None
+        with client:
+            futures = client.map(_run_point, tasks, retries=retries, pure=False)
+            order = {f.key: i for i, f in enumerate(futures)}
+            rows: list[dict[str, Any] | None] = [None] * len(tasks)
+            for fut in as_completed(futures):
+                try:
+                    row = _store(folder, fut.result())
+                except Exception as exc:  # the point's worker died more often than retries allow
+                    p = tasks[order[fut.key]][0]
+                    row = {"key": _key(p["experiment"]), "values": p["values"], "seed": p["seed"], "status": "error",
+                           "error": f"{type(exc).__name__}: {exc}", "wall_seconds": None}  # fmt: skip
+                rows[order[fut.key]] = row
+                if progress:
+                    progress(row)
+    finally:
+        if cluster is not None:
+            cluster.close()
+    return [r for r in rows if r is not None]
 
 
 def _write_csv(path: Path, axes: Sequence[str], rows: list[dict[str, Any]]) -> None:

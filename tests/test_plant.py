@@ -125,3 +125,26 @@ def test_velocity_estimate_is_saturated(paper_robot: nb.RobotModel) -> None:
     qd, dqd, _ = nb.Sinusoid.paper()(0.0, 2)
     alpha = dqd  # e1 = 0
     np.testing.assert_allclose(out["e2"], np.array([0.5, -1.0]) - alpha, rtol=1e-12)
+
+
+def test_model_error_perturbs_the_plant_not_the_controller(paper_robot: nb.RobotModel) -> None:
+    """Issue 13: per-link seeded mass/inertia factors in the plant; the model-based law keeps the URDF's."""
+    exact = nb.Plant(paper_robot)
+    wrong = nb.Plant(paper_robot, model_error=0.3, model_error_seed=4)
+    again = nb.Plant(paper_robot, model_error=0.3, model_error_seed=4)
+    m0 = np.array([paper_robot.model.inertias[k].mass for k in (1, 2)])
+    m1 = np.array([wrong.true_robot.model.inertias[k].mass for k in (1, 2)])
+    assert np.all(np.abs(m1 / m0 - 1) <= 0.3) and np.any(m1 != m0)
+    np.testing.assert_array_equal(m1, [again.true_robot.model.inertias[k].mass for k in (1, 2)])
+    assert paper_robot.model.inertias[1].mass == 1.0  # the nominal model is untouched
+    a = nb.simulate(exact, nb.ModelBased(), duration=1.0)
+    b = nb.simulate(wrong, nb.ModelBased(), duration=1.0)
+    assert b.rms_e1(after=0.5)[0] > 1.5 * a.rms_e1(after=0.5)[0]  # the law's model is now wrong (7.0e-5 vs 4.1e-5)
+    # evaluate() integrates the true plant: the same torque gives another q''
+    qd = nb.Sinusoid.paper()(0.2, 2)[0]
+    args = dict(t=0.2, q=qd + [0.001, 0.0], dq=[0.0, 0.0])
+    ea, eb = nb.evaluate(exact, nb.ModelBased(), **args), nb.evaluate(wrong, nb.ModelBased(), **args)
+    np.testing.assert_allclose(ea["tau"], eb["tau"], rtol=1e-14)
+    assert np.abs(ea["ddq"] - eb["ddq"]).max() > 1e-3
+    with pytest.raises(nb.ConfigurationError, match="model_error must be in"):
+        nb.Plant(paper_robot, model_error=1.5)

@@ -63,3 +63,82 @@ def test_seeds_vary_the_noise_and_robots_get_their_own_defaults(tmp_path: Path, 
     assert pts[1]["experiment"]["robot"] == str(prismatic_urdf) and pts[1]["experiment"]["duration"] == 0.1
     rows = sweep(s, tmp_path / "robots", jobs=2)
     assert [r["status"] for r in rows] == ["completed", "completed"]
+
+
+def _table(path: Path) -> list[list[str]]:
+    """points.csv without the wall_seconds column (the only one that differs between runs)."""
+    with open(path) as fh:
+        rows = list(csv.reader(fh))
+    drop = rows[0].index("wall_seconds")
+    return [r[:drop] + r[drop + 1 :] for r in rows]
+
+
+GRID = ["--duration", "0.2", "--grid", "controller.k1=2,5", "--grid", "controller.barrier.b=0.005,0.01",
+        "--grid", "disturbance.noise_std=0.3", "--seeds", "2", "--quiet"]  # fmt: skip
+
+
+def test_a_dask_local_cluster_gives_the_same_points(tmp_path: Path) -> None:
+    assert main(["sweep", *GRID, "--out", str(tmp_path / "pool")]) == 0
+    assert main(["sweep", *GRID, "--out", str(tmp_path / "dask"), "--dask-local", "2"]) == 0
+    assert _table(tmp_path / "dask" / "points.csv") == _table(tmp_path / "pool" / "points.csv")
+    assert len(_table(tmp_path / "pool" / "points.csv")) == 1 + 8
+
+
+def test_a_worker_without_the_out_folder_sends_its_result_back(tmp_path: Path) -> None:
+    from nlinkbln.sweep import _run_point, _store
+
+    base = nb.Experiment.for_robot("paper-2dof").to_plain()
+    base["duration"] = 0.05
+    point = Sweep(base=base).points()[0]
+    row = _run_point((point, str(tmp_path / "not-mounted-here")))
+    assert row["status"] == "completed" and isinstance(row["npz"], bytes)
+    _store(tmp_path, row)
+    r = nb.SimulationResult.load(tmp_path / "points" / row["key"] / "result.npz")
+    assert r.status == "completed" and (tmp_path / "points" / row["key"] / "summary.json").is_file()
+
+
+def test_dask_scheduler_and_workers_from_the_command_line_and_a_killed_worker(tmp_path: Path) -> None:
+    import os
+    import signal
+    import socket
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    dask = str(Path(sys.executable).with_name("dask"))
+    addr = f"tcp://127.0.0.1:{port}"
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)]  # fmt: skip
+    try:
+        time.sleep(2.0)
+        for _ in range(2):
+            procs.append(subprocess.Popen([dask, "worker", addr, "--nworkers", "1", "--nthreads", "1", "--no-dashboard"],
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))  # fmt: skip
+        base = nb.Experiment.for_robot("paper-2dof").to_plain()
+        base["duration"] = 4.0
+        spec = Sweep(base=base, grid={"controller.k1": [2, 3, 4, 5, 6, 7]})
+        out = tmp_path / "cluster"
+        result: dict[str, list] = {}
+        t = threading.Thread(target=lambda: result.setdefault("rows", sweep(spec, out, scheduler=addr)))
+        t.start()
+        deadline = time.monotonic() + 120
+        while not list(out.glob("points/*/summary.json")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.killpg(procs[1].pid, signal.SIGKILL)  # a worker dies mid-sweep, with points in flight
+        t.join(timeout=300)
+        rows = result["rows"]
+        assert [r["status"] for r in rows] == ["completed"] * 6  # nothing lost
+        assert main(["sweep", "--duration", "4", "--grid", "controller.k1=2,3,4,5,6,7", "--out", str(tmp_path / "pool"),
+                     "--quiet"]) == 0  # fmt: skip
+        assert _table(out / "points.csv") == _table(tmp_path / "pool" / "points.csv")
+    finally:
+        for p in procs:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait()
