@@ -191,6 +191,15 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--grid", action="append", default=None, metavar="PATH=V1,V2", help="an axis by dotted field path (repeatable)"
     )
+    sw.add_argument(
+        "--random",
+        action="append",
+        default=None,
+        metavar="PATH=LOW:HIGH[:log]",
+        help="a random axis, uniform or log-uniform (repeatable; with --samples)",
+    )
+    sw.add_argument("--samples", type=int, help="random draws crossed with the grid")
+    sw.add_argument("--sample-seed", type=int, default=0, help="seed of the random draws (default 0)")
     sw.add_argument("--seeds", type=int, help="disturbance-noise seeds per point (default 1)")
     sw.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (points.csv, sweep.json)")
     sw.add_argument("--jobs", type=int, metavar="N", help="parallel processes (default: all cores)")
@@ -567,7 +576,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             spec = tomllib.loads(args.sweep_file.read_text())
         except tomllib.TOMLDecodeError as exc:
             raise ConfigurationError(f"{args.sweep_file}: not valid TOML ({exc})") from None
-        unknown = sorted(set(spec) - {"robot", "controller", "config", "duration", "seeds", "grid"})
+        unknown = sorted(
+            set(spec)
+            - {"robot", "controller", "config", "duration", "seeds", "grid", "random", "samples", "sample_seed"}
+        )
         if unknown:
             raise ConfigurationError(
                 f"{args.sweep_file}: unknown key {unknown[0]!r}; the keys are robot, controller, config, duration, seeds, grid"
@@ -592,9 +604,24 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if not sep or not path or not vals:
             raise ConfigurationError(f"--grid expects PATH=V1,V2,..., got {item!r}")
         grid[path.strip()] = [_grid_value(v.strip()) for v in vals.split(",") if v.strip()]
+    random_axes: dict[str, Any] = {k: tuple(v) for k, v in spec.get("random", {}).items()}
+    for item in args.random or ():
+        path, sep, rng = item.partition("=")
+        parts = rng.split(":")
+        try:
+            random_axes[path.strip()] = (float(parts[0]), float(parts[1]), parts[2] if len(parts) > 2 else "uniform")
+        except (ValueError, IndexError):
+            raise ConfigurationError(f"--random expects PATH=LOW:HIGH or PATH=LOW:HIGH:log, got {item!r}") from None
     if args.jobs is not None and args.jobs < 1:
         raise ConfigurationError(f"--jobs must be >= 1, got {args.jobs}")
-    s = Sweep(base=base, grid=grid, seeds=args.seeds if args.seeds is not None else int(spec.get("seeds", 1)))
+    s = Sweep(
+        base=base,
+        grid=grid,
+        random=random_axes,
+        samples=args.samples if args.samples is not None else int(spec.get("samples", 0)),
+        sample_seed=args.sample_seed if args.sample_seed else int(spec.get("sample_seed", 0)),
+        seeds=args.seeds if args.seeds is not None else int(spec.get("seeds", 1)),
+    )
     total = len(s.points())
     bar = None
     if not args.quiet and sys.stderr.isatty():

@@ -61,11 +61,18 @@ class Sweep:
         base: The base experiment as a plain dict (:meth:`Experiment.to_plain
             <nlinkbln.experiment.Experiment.to_plain>`).
         grid: Dotted path -> list of values; every combination is a point.
+        random: Dotted path -> (low, high, "uniform" or "log"): ``samples`` random draws of these
+            fields (seeded by ``sample_seed``) are crossed with the grid.
+        samples: Number of random draws (used with ``random``).
+        sample_seed: Seed of the draws.
         seeds: Each point is run with disturbance-noise seeds 0..seeds-1 (needs noise in the base).
     """
 
     base: dict[str, Any]
     grid: dict[str, list[Any]] = field(default_factory=dict)
+    random: dict[str, tuple[float, float, str]] = field(default_factory=dict)
+    samples: int = 0
+    sample_seed: int = 0
     seeds: int = 1
 
     def __post_init__(self) -> None:
@@ -74,6 +81,15 @@ class Sweep:
         for path, values in self.grid.items():
             if not isinstance(values, list) or not values:
                 raise ConfigurationError(f"grid axis {path!r} needs a non-empty list of values, got {values!r}")
+        for path, axis in self.random.items():
+            low, high, kind = (list(axis) + ["uniform"])[:3] if len(axis) == 2 else axis
+            if kind not in ("uniform", "log") or not (float(low) < float(high)) or (kind == "log" and float(low) <= 0):
+                raise ConfigurationError(
+                    f"random axis {path!r} needs low < high and 'uniform' or 'log' (low > 0), got {axis!r}"
+                )
+            self.random[path] = (float(low), float(high), str(kind))
+        if self.random and (isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1):
+            raise ConfigurationError(f"random axes need samples >= 1, got {self.samples!r}")
         noise = self.grid.get("disturbance.noise_std", [self.base.get("disturbance", {}).get("noise_std", 0.0)])
         if self.seeds > 1 and not all(isinstance(v, (int, float)) and v > 0 for v in noise):
             raise ConfigurationError(
@@ -92,8 +108,16 @@ class Sweep:
         axes = list(self.grid)
         out = []
         robots: dict[str, Any] = {}
-        for combo in itertools.product(*(self.grid[a] for a in axes)):
-            values = dict(zip(axes, combo, strict=True))
+        gen = np.random.default_rng(self.sample_seed)
+        draws = [
+            {
+                p: float(np.exp(gen.uniform(np.log(lo), np.log(hi)))) if kind == "log" else float(gen.uniform(lo, hi))
+                for p, (lo, hi, kind) in self.random.items()
+            }
+            for _ in range(self.samples if self.random else 1)
+        ]
+        for combo, draw in itertools.product(itertools.product(*(self.grid[a] for a in axes)), draws):
+            values = {**dict(zip(axes, combo, strict=True)), **{k: float(f"{v:.6g}") for k, v in draw.items()}}
             for seed in range(self.seeds):
                 label = ", ".join(f"{k}={v}" for k, v in values.items()) + (f", seed={seed}" if self.seeds > 1 else "")
                 plain = _point_plain(self.base, values, seed if self.seeds > 1 else None, label)
@@ -107,7 +131,14 @@ class Sweep:
 
     def to_plain(self) -> dict[str, Any]:
         """The definition as a plain dict (what sweep.json holds)."""
-        return {"base": self.base, "grid": self.grid, "seeds": self.seeds}
+        return {
+            "base": self.base,
+            "grid": self.grid,
+            "random": {k: list(v) for k, v in self.random.items()},
+            "samples": self.samples,
+            "sample_seed": self.sample_seed,
+            "seeds": self.seeds,
+        }
 
 
 _ROBOTS: dict[str, Any] = {}  # loaded robots of this process, by spec and locks
@@ -292,7 +323,7 @@ def sweep(
                 rows.append(row)
                 if progress:
                     progress(row)
-    _write_csv(folder / "points.csv", list(spec.grid), rows)
+    _write_csv(folder / "points.csv", [*spec.grid, *spec.random], rows)
     _figures(folder, spec, rows)
     return rows
 
@@ -362,14 +393,20 @@ def _write_csv(path: Path, axes: Sequence[str], rows: list[dict[str, Any]]) -> N
 
 
 def _figures(folder: Path, spec: Sweep, rows: list[dict[str, Any]]) -> None:
-    """A heatmap of max |e1|/b over the first two grid axes (mean over seeds), failures marked."""
-    axes = [a for a, v in spec.grid.items() if len(v) > 1]
-    if len(axes) < 2:
-        return
+    """Figures chosen from the sweep's shape: a heatmap of max |e1|/b over the first two grid
+    axes with failures marked (``heatmap.png``), box plots over the noise seeds per point
+    (``seeds.png``), and a status map of every point (``status.png``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    axes = [a for a, v in spec.grid.items() if len(v) > 1]
+    _status_map(folder, rows, plt)
+    if spec.seeds > 1:
+        _seed_boxes(folder, spec, rows, plt)
+    if len(axes) < 2:
+        return
 
     ax_x, ax_y = axes[0], axes[1]
     xs, ys = spec.grid[ax_x], spec.grid[ax_y]
@@ -402,4 +439,46 @@ def _figures(folder: Path, spec: Sweep, rows: list[dict[str, Any]]) -> None:
     ax.set_title("where the bound holds (< 1) and fails")
     fig.tight_layout()
     fig.savefig(folder / "heatmap.png", dpi=130)
+    plt.close(fig)
+
+
+def _point_labels(rows: list[dict[str, Any]]) -> list[str]:
+    return [", ".join(f"{k.split('.')[-1]}={v}" for k, v in r["values"].items()) or "base" for r in rows]
+
+
+def _status_map(folder: Path, rows: list[dict[str, Any]], plt: Any) -> None:
+    """One cell per point, coloured by status, labelled by its values and seed."""
+    colours = {"completed": "#4c9f50", "constraint_violated": "#d1495b", "diverged": "#8d5a97",
+               "step_too_small": "#edae49", "step_failed": "#f28f3b", "error": "#444444"}  # fmt: skip
+    labels = _point_labels(rows)
+    fig, ax = plt.subplots(figsize=(6.0, 0.25 * len(rows) + 1.0))
+    for i, (r, lab) in enumerate(zip(rows, labels, strict=True)):
+        ax.barh(i, 1.0, color=colours.get(r["status"], "#999999"))
+        ax.text(0.02, i, f"{lab}, seed {r['seed']}: {r['status']}", va="center", fontsize=7, color="white")
+    ax.set_yticks([])
+    ax.set_xticks([])
+    ax.set_ylim(len(rows) - 0.5, -0.5)
+    ax.set_title(f"{sum(r['status'] == 'completed' for r in rows)} of {len(rows)} points completed")
+    fig.tight_layout()
+    fig.savefig(folder / "status.png", dpi=120)
+    plt.close(fig)
+
+
+def _seed_boxes(folder: Path, spec: Sweep, rows: list[dict[str, Any]], plt: Any) -> None:
+    """max |e1|/b over the seeds of each point."""
+    groups: dict[str, list[float]] = {}
+    for r, lab in zip(rows, _point_labels(rows), strict=True):
+        if r.get("max_e1_over_b") is not None:
+            groups.setdefault(lab, []).append(float(r["max_e1_over_b"]))
+    if not groups:
+        return
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.6 * len(groups) + 2.0), 3.6))
+    ax.boxplot(list(groups.values()))
+    ax.set_xticks(range(1, len(groups) + 1), list(groups), rotation=60, ha="right", fontsize=7)
+    ax.axhline(1.0, color="#d1495b", lw=1, ls="--", label="the bound")
+    ax.set_ylabel("max |e1| / b")
+    ax.set_title(f"over {spec.seeds} noise seeds per point")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(folder / "seeds.png", dpi=120)
     plt.close(fig)

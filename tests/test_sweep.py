@@ -142,3 +142,27 @@ def test_dask_scheduler_and_workers_from_the_command_line_and_a_killed_worker(tm
             except ProcessLookupError:
                 pass
             p.wait()
+
+
+def test_random_axes_are_seeded_and_log_uniform(tmp_path: Path) -> None:
+    base = nb.Experiment.for_robot("paper-2dof").to_plain()
+    base["duration"] = 0.1
+    s = Sweep(
+        base=base, grid={"controller.k1": [2, 5]}, random={"controller.barrier.b": (0.002, 0.02, "log")}, samples=3
+    )
+    pts = s.points()
+    bs = [p["values"]["controller.barrier.b"] for p in pts]
+    assert len(pts) == 6 and all(0.002 <= b <= 0.02 for b in bs) and bs[:3] == bs[3:]  # the draws cross the grid
+    again = Sweep(
+        base=base, grid={"controller.k1": [2, 5]}, random={"controller.barrier.b": (0.002, 0.02, "log")}, samples=3
+    )
+    assert [p["values"] for p in again.points()] == [p["values"] for p in pts]
+    other = Sweep(base=base, random={"controller.barrier.b": (0.002, 0.02, "log")}, samples=3, sample_seed=1)
+    assert [p["values"] for p in other.points()] != [p["values"] for p in pts[:3]]
+    with pytest.raises(nb.ConfigurationError, match="needs low < high"):
+        Sweep(base=base, random={"controller.k1": (5.0, 1.0, "uniform")}, samples=2)
+    with pytest.raises(nb.ConfigurationError, match="samples >= 1"):
+        Sweep(base=base, random={"controller.k1": (1.0, 5.0, "uniform")})
+    noisy = dict(base, disturbance={**base["disturbance"], "noise_std": 0.5})
+    rows = sweep(Sweep(base=noisy, grid={"controller.k1": [2, 5]}, seeds=2), tmp_path, jobs=2)
+    assert len(rows) == 4 and (tmp_path / "seeds.png").stat().st_size > 1000 and (tmp_path / "status.png").is_file()
