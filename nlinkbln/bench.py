@@ -9,7 +9,7 @@ import statistics
 import time
 from typing import Any
 
-__all__ = ["BENCH_CASES", "run_bench", "run_integrator_bench", "run_sweep_bench"]
+__all__ = ["BENCH_CASES", "run_bench", "run_integrator_bench", "run_runtime_bench", "run_sweep_bench"]
 
 PANDA_FINGERS = ("panda_finger_joint1", "panda_finger_joint2")
 
@@ -178,4 +178,41 @@ def run_sweep_bench(*, workers: tuple[int, ...] = (1, 2), duration: float = 2.0)
     one = rows[0]["points_per_minute"]
     for r in rows:
         r["efficiency"] = round(r["points_per_minute"] / one / r["workers"], 2)
+    return rows
+
+
+def run_runtime_bench(*, calls: int = 20000, repeats: int = 5) -> list[dict[str, Any]]:
+    """us per :meth:`Runtime.step <nlinkbln.runtime.Runtime.step>` call and per Pinocchio ABA call
+    of the same robot, measured in the same run (medians of ``repeats``)."""
+    import numpy as np
+    import pinocchio as pin
+
+    from .experiment import Experiment
+    from .runtime import Runtime
+
+    rows = []
+    for spec, locked, kind in BENCH_CASES:
+        exp = Experiment.for_robot(spec, locked_joints=locked, controller=kind)
+        plant, ctrl, ref = exp.build()
+        rt = Runtime(plant, ctrl, ref, dt=1e-3)
+        n = plant.n
+        q = np.asarray(ref(0.0, n)[0], dtype=float)
+        dq = None if kind == "output-feedback" else np.zeros(n)
+        rt.reset(q, dq)
+        m, d = plant.robot.model, plant.robot.data
+        qp, v, u = plant.robot.to_pinocchio(q), np.zeros(n), np.zeros(n)
+        steps, abas = [], []
+        for _ in range(repeats):
+            rt.reset(q, dq)
+            t0 = time.perf_counter()
+            for k in range(calls):
+                rt.step(k * 1e-6, q, dq)
+            steps.append(1e6 * (time.perf_counter() - t0) / calls)
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                pin.aba(m, d, qp, v, u)
+            abas.append(1e6 * (time.perf_counter() - t0) / calls)
+        s, a = statistics.median(steps), statistics.median(abas)
+        rows.append({"robot": spec, "controller": kind, "n": n, "us_per_step": round(s, 2), "us_per_aba": round(a, 2),
+                     "aba_calls": round(s / a, 2)})  # fmt: skip
     return rows

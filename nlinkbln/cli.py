@@ -219,9 +219,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=int, default=20000, help="RK4 steps per repeat")
     b.add_argument(
         "--what",
-        choices=["steps", "integrators", "sweep", "all"],
+        choices=["steps", "integrators", "sweep", "runtime", "all"],
         default="all",
-        help="us per RK4 step, the two integrators at equal accuracy, sweep points per minute, or all (default)",
+        help="us per RK4 step, the integrators at equal accuracy, sweep points per minute, Runtime.step cost, or all",
     )
     return p
 
@@ -500,6 +500,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 "(wall seconds per simulated second, median of 3 runs of 1 s, each integrator at its coarsest setting "
                 "whose e1 stays within 1e-3 b of an rtol = 1e-10 reference at every 1 ms record)"
             )
+    if args.what in ("runtime", "all"):
+        from .bench import run_runtime_bench
+
+        out["runtime"] = rows = run_runtime_bench()
+        if not args.json:
+            print("\nRuntime.step (1 kHz controller call) against Pinocchio's ABA of the same robot, same run")
+            for r in rows:
+                print(
+                    f"  {r['robot']:<12}{r['controller']:<17}{r['us_per_step']:>7.2f} us/step{r['us_per_aba']:>7.2f} us/ABA"
+                    f"  = {r['aba_calls']:.2f} ABA calls"
+                )
     if args.what in ("sweep", "all"):
         from .bench import run_sweep_bench
 

@@ -1,0 +1,240 @@
+"""A controller for any loop: ``Runtime.step(t, q) -> tau`` once per control period.
+
+The controllers of :mod:`nlinkbln.controllers` are continuous-time laws whose state z
+(network weights, observer, torque filter) :func:`~nlinkbln.simulate.simulate` integrates with
+the plant. A :class:`Runtime` runs the same compiled law at a loop rate instead, for a real arm,
+another simulator or a ROS 2 node: each :meth:`Runtime.step` reads the measurement, evaluates
+the law once (the simulator's own stage kernel, Pinocchio's model terms for the model-based
+law), returns tau, and advances z over one period dt with the measurement held:
+
+* network weights, eq. (29)-(30): explicit Euler, W += dt W';
+* the high-gain observer, linear in its own state: exactly, pi <- Phi pi + Gamma q with
+  Phi = exp(A dt) (zero-order hold on q; stable at any dt, where Euler is not above
+  dt = 2.7e-4 s for the paper's eps);
+* the torque filter: exactly, tau_f <- tau + (tau_f - tau) exp(-dt / T_f).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+from numba import njit
+
+from . import _kernels as K
+from ._checks import per_joint, positive_scalar
+from .controllers.base import Controller
+from .controllers.rbf_blf import OutputFeedback, StateFeedback
+from .exceptions import ConfigurationError
+from .plant import Plant
+from .simulate import _entry_point, build_program
+from .trajectory import Reference, Sinusoid
+
+__all__ = ["Runtime"]
+
+
+@njit(cache=True)
+def _load(w, ix, q, dq):
+    """q, dq into the state; returns False if either is not finite."""
+    n = ix[K.I_N]
+    y0 = ix[K.W_Y0]
+    ok = True
+    for i in range(n):
+        w[y0 + i] = q[i]
+        w[y0 + n + i] = dq[i]
+        if not (math.isfinite(q[i]) and math.isfinite(dq[i])):
+            ok = False
+    return ok
+
+
+@njit(cache=True)
+def _advance(w, ix, dt, nw, po, r, phi, gam, fo, decay, tau_out):
+    """z over one period with q held: Euler on the weights, exact observer and filter; tau out."""
+    n = ix[K.I_N]
+    y0, ks = ix[K.W_Y0], ix[K.W_K]
+    oz, ozd = y0 + 2 * n, ks + 2 * n
+    for j in range(nw):
+        w[oz + j] += dt * w[ozd + j]
+    otau = ix[K.W_AUX] + K.A_TAU * n
+    for i in range(n):
+        tau_out[i] = w[otau + i]
+    if r > 0:
+        q0 = y0
+        for i in range(n):
+            b0 = oz + po + i * r
+            new = np.empty(r)
+            for a in range(r):
+                acc = gam[a] * w[q0 + i]
+                for c in range(r):
+                    acc += phi[a, c] * w[b0 + c]
+                new[a] = acc
+            for a in range(r):
+                w[b0 + a] = new[a]
+    if fo >= 0:
+        for i in range(n):
+            j = oz + fo + i
+            w[j] = tau_out[i] + (w[j] - tau_out[i]) * decay
+
+
+class Runtime:
+    """One controller at a fixed loop rate (see the module docstring).
+
+    Build it with :meth:`from_experiment` or from (plant, controller, reference, dt); call
+    :meth:`reset` once, then :meth:`step` every dt.
+
+    Args:
+        plant: What the controller knows of the robot (its model, deadzone, effort limits).
+        controller: Any controller of :mod:`nlinkbln.controllers`.
+        reference: The desired trajectory (default: the paper's).
+        dt: The control period [s].
+    """
+
+    def __init__(self, plant: Plant, controller: Controller, reference: Reference | None = None, *, dt: float) -> None:
+        if not isinstance(plant, Plant) or not isinstance(controller, Controller):
+            raise ConfigurationError("Runtime needs a Plant and a Controller")
+        self.plant, self.controller = plant, controller
+        self.reference = Sinusoid.paper() if reference is None else reference
+        self.dt = positive_scalar("dt", dt)
+        robot = plant.robot
+        self.n = n = robot.n
+        self.w, self.ix, self.fp = build_program(plant, controller, self.reference, duration=1.0)
+        self.nz = nz = controller.state_size(n)
+        self.rbf = controller.mode == K.MODE_RBF
+        self.output_feedback = isinstance(controller, OutputFeedback)
+        self._tau = np.zeros(n)
+        w, ix, fp = self.w, self.ix, self.fp
+        self._qp = w[ix[K.W_QP] : ix[K.W_QP] + robot.model.nq]
+        self._dal = w[ix[K.W_T] + K.T_DAL * n : ix[K.W_T] + (K.T_DAL + 1) * n]
+        self._dq = np.zeros(n)
+        zero = np.zeros(n)
+        if self.rbf:
+            self._stage = _entry_point(K.rbf_stage, (0, 0.0, self.dt, w, ix, fp, zero))
+        else:
+            self._prepare = _entry_point(K.model_prepare, (0, 0.0, self.dt, w, ix, fp, zero))
+            self._model_stage = _entry_point(K.model_stage, (0, 0.0, self.dt, w, ix, fp, zero, np.zeros((n, n))))
+        # the parts of z and their discrete maps
+        nw = 0
+        if isinstance(controller, StateFeedback):
+            nw = sum(controller._nodes()) * n
+        self._nw = nw
+        self._po, self._r = nw, 0
+        self._phi, self._gam = np.zeros((1, 1)), np.zeros(1)
+        if self.output_feedback:
+            obs = controller.observer  # type: ignore[attr-defined]
+            A, B = obs.matrices()
+            from .observer import _expm
+
+            r = obs.order
+            Z = np.zeros((r + 1, r + 1))
+            Z[:r, :r], Z[:r, r] = A * self.dt, B * self.dt
+            E = _expm(Z)
+            self._phi, self._gam, self._r = E[:r, :r].copy(), E[:r, r].copy(), r
+        self._fo, self._decay = -1, 0.0
+        if isinstance(controller, StateFeedback) and controller._filter_size(n):
+            self._fo = nz - n
+            self._decay = math.exp(-self.dt / controller.tau_filter_time)
+        self._t: float | None = None
+
+    @classmethod
+    def from_experiment(cls, experiment: Any, dt: float) -> Runtime:
+        """The experiment's controller, plant and reference at the loop period dt."""
+        plant, ctrl, ref = experiment.build()
+        return cls(plant, ctrl, ref, dt=dt)
+
+    # ------------------------------------------------------------------ the loop
+    def reset(self, q0: Any, dq0: Any = None) -> None:
+        """Start at q0 (and dq0 for state feedback; output feedback uses q0 only)."""
+        n = self.n
+        q0 = per_joint("q0", q0, n)
+        dq0 = np.zeros(n) if dq0 is None else per_joint("dq0", dq0, n)
+        y0 = self.ix[K.W_Y0]
+        self.w[y0 + 2 * n : y0 + 2 * n + self.nz] = self.controller.initial_state(n, q0, dq0)
+        self.w[self.ix[K.W_TAUH] : self.ix[K.W_TAUH] + n] = 0.0
+        self._t = None
+
+    def step(self, t: float, q: Any, dq: Any = None) -> np.ndarray:
+        """tau [N m] for the measurement q (and dq, except for output feedback) at time t [s].
+
+        Raises:
+            ConfigurationError: Wrong length, non-finite input, t going backwards, no reset(),
+                or no dq for a controller that needs it.
+        """
+        if self._t is not None and t < self._t:
+            raise ConfigurationError(
+                f"t = {t:g} s is before the previous step's {self._t:g} s; time must not go backwards"
+            )
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.n,):
+            raise ConfigurationError(f"q has shape {q.shape}, expected ({self.n},)")
+        if dq is None:
+            if not self.output_feedback:
+                raise ConfigurationError(
+                    f"{self.controller.label} measures q': pass dq (only output feedback runs on q alone)"
+                )
+            dq = self._dq
+        else:
+            dq = np.asarray(dq, dtype=float)
+            if dq.shape != (self.n,):
+                raise ConfigurationError(f"dq has shape {dq.shape}, expected ({self.n},)")
+        w, ix, fp = self.w, self.ix, self.fp
+        if not _load(w, ix, q, dq):
+            raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
+        if self.rbf:
+            flag = self._stage(0, t, self.dt, w, ix, fp, self._dq)
+        else:
+            model, data = self.plant.robot.model, self.plant.robot.data
+            flag = self._prepare(0, t, self.dt, w, ix, fp, self._dq)
+            if self.controller.mode == K.MODE_PD:
+                R, C = pin.computeGeneralizedGravity(model, data, self._qp), np.zeros((self.n, self.n))
+            else:
+                R = pin.rnea(model, data, self._qp, dq, self._dal)
+                C = pin.computeCoriolisMatrix(model, data, self._qp, dq)
+            flag |= self._model_stage(0, t, self.dt, w, ix, fp, R, C)
+        if flag & K.OUTSIDE_BARRIER:
+            raise ConfigurationError(
+                f"e1 at t = {t:g} s is outside the barrier's domain |e1| < b = {self.controller.bound(self.n).tolist()}"
+            )
+        _advance(w, ix, self.dt, self._nw, self._po, self._r, self._phi, self._gam, self._fo, self._decay, self._tau)
+        self._t = t
+        return self._tau.copy()
+
+    # ----------------------------------------------------------------- its state
+    @property
+    def state(self) -> dict[str, np.ndarray]:
+        """The named parts of z: ``W`` and ``W_tau`` (nodes x n), ``pi`` (n x r), ``tau_f`` (n,)."""
+        n = self.n
+        y0 = self.ix[K.W_Y0]
+        z = self.w[y0 + 2 * n : y0 + 2 * n + self.nz]
+        out: dict[str, np.ndarray] = {}
+        if isinstance(self.controller, StateFeedback):
+            N1, N2 = self.controller._nodes()
+            out["W"] = z[: N1 * n].reshape(N1, n).copy()
+            if N2:
+                out["W_tau"] = z[N1 * n : (N1 + N2) * n].reshape(N2, n).copy()
+        if self._r:
+            out["pi"] = z[self._po : self._po + n * self._r].reshape(n, self._r).copy()
+        if self._fo >= 0:
+            out["tau_f"] = z[self._fo : self._fo + n].copy()
+        return out
+
+    def save_state(self, path: str | Path) -> Path:
+        """Write z (and the last step's time) to an .npz: a warm start for :meth:`load_state`."""
+        n = self.n
+        y0 = self.ix[K.W_Y0]
+        path = Path(path)
+        np.savez(path, z=self.w[y0 + 2 * n : y0 + 2 * n + self.nz], t=np.nan if self._t is None else self._t)
+        return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
+
+    def load_state(self, path: str | Path) -> None:
+        """Continue from a state written by :meth:`save_state` (the same controller and robot)."""
+        with np.load(path) as f:
+            z = f["z"]
+        if z.shape != (self.nz,):
+            raise ConfigurationError(f"{path}: a state of {z.size} entries, this controller has {self.nz}")
+        n = self.n
+        y0 = self.ix[K.W_Y0]
+        self.w[y0 + 2 * n : y0 + 2 * n + self.nz] = z
+        self._t = None
