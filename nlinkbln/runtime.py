@@ -51,8 +51,9 @@ def _load(w, ix, q, dq):
 
 
 @njit(cache=True)
-def _advance(w, ix, dt, nw, po, r, phi, gam, fo, decay, tau_out):
-    """z over one period with q held: Euler on the weights, exact observer and filter; tau out."""
+def _advance(w, ix, dt, nw, po, r, phi, gam, fo, decay, tau_out, qm):
+    """z over one period with the measurement qm held: Euler on the weights, exact observer and
+    filter; tau out."""
     n = ix[K.I_N]
     y0, ks = ix[K.W_Y0], ix[K.W_K]
     oz, ozd = y0 + 2 * n, ks + 2 * n
@@ -62,12 +63,11 @@ def _advance(w, ix, dt, nw, po, r, phi, gam, fo, decay, tau_out):
     for i in range(n):
         tau_out[i] = w[otau + i]
     if r > 0:
-        q0 = y0
         for i in range(n):
             b0 = oz + po + i * r
             new = np.empty(r)
             for a in range(r):
-                acc = gam[a] * w[q0 + i]
+                acc = gam[a] * qm[i]
                 for c in range(r):
                     acc += phi[a, c] * w[b0 + c]
                 new[a] = acc
@@ -90,11 +90,27 @@ class Runtime:
         controller: Any controller of :mod:`nlinkbln.controllers`.
         reference: The desired trajectory (default: the paper's).
         dt: The control period [s].
+        hold: ``"midpoint"`` (default): the torque returned for [t, t + dt] is the law at
+            t + dt/2 with q predicted as q + x2 dt/2 (x2 the measured or estimated velocity),
+            which removes the half-period lag of a held torque (on the paper arm at 10 kHz state
+            feedback then follows the continuous law within 0.34 % of b instead of 4.6 %);
+            ``"start"``: the law at t and q as measured.
     """
 
-    def __init__(self, plant: Plant, controller: Controller, reference: Reference | None = None, *, dt: float) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        controller: Controller,
+        reference: Reference | None = None,
+        *,
+        dt: float,
+        hold: str = "midpoint",
+    ) -> None:
         if not isinstance(plant, Plant) or not isinstance(controller, Controller):
             raise ConfigurationError("Runtime needs a Plant and a Controller")
+        if hold not in ("midpoint", "start"):
+            raise ConfigurationError(f"hold must be 'midpoint' or 'start', got {hold!r}")
+        self.hold = hold
         self.plant, self.controller = plant, controller
         self.reference = Sinusoid.paper() if reference is None else reference
         self.dt = positive_scalar("dt", dt)
@@ -139,10 +155,10 @@ class Runtime:
         self._t: float | None = None
 
     @classmethod
-    def from_experiment(cls, experiment: Any, dt: float) -> Runtime:
+    def from_experiment(cls, experiment: Any, dt: float, *, hold: str = "midpoint") -> Runtime:
         """The experiment's controller, plant and reference at the loop period dt."""
         plant, ctrl, ref = experiment.build()
-        return cls(plant, ctrl, ref, dt=dt)
+        return cls(plant, ctrl, ref, dt=dt, hold=hold)
 
     # ------------------------------------------------------------------ the loop
     def reset(self, q0: Any, dq0: Any = None) -> None:
@@ -179,27 +195,55 @@ class Runtime:
             dq = np.asarray(dq, dtype=float)
             if dq.shape != (self.n,):
                 raise ConfigurationError(f"dq has shape {dq.shape}, expected ({self.n},)")
-        w, ix, fp = self.w, self.ix, self.fp
-        if not _load(w, ix, q, dq):
+        w, ix = self.w, self.ix
+        t_meas = t
+        if self.hold == "midpoint":
+            # the torque held over [t, t + dt] is the law at the period's middle, q predicted
+            # half a period ahead with the velocity the controller uses (measured, or estimated)
+            v = dq if not (self.output_feedback and dq is self._dq) else self._velocity_estimate()
+            t = t + 0.5 * self.dt
+            if not _load(w, ix, q + (0.5 * self.dt) * v, dq):
+                raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
+        elif not _load(w, ix, q, dq):
             raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
-        if self.rbf:
-            flag = self._stage(0, t, self.dt, w, ix, fp, self._dq)
-        else:
-            model, data = self.plant.robot.model, self.plant.robot.data
-            flag = self._prepare(0, t, self.dt, w, ix, fp, self._dq)
-            if self.controller.mode == K.MODE_PD:
-                R, C = pin.computeGeneralizedGravity(model, data, self._qp), np.zeros((self.n, self.n))
-            else:
-                R = pin.rnea(model, data, self._qp, dq, self._dal)
-                C = pin.computeCoriolisMatrix(model, data, self._qp, dq)
-            flag |= self._model_stage(0, t, self.dt, w, ix, fp, R, C)
+        flag = self._evaluate(t, dq)
+        if flag & K.OUTSIDE_BARRIER and t != t_meas:  # the prediction left the domain: use the measurement
+            _load(w, ix, q, dq)
+            t = t_meas
+            flag = self._evaluate(t, dq)
         if flag & K.OUTSIDE_BARRIER:
             raise ConfigurationError(
                 f"e1 at t = {t:g} s is outside the barrier's domain |e1| < b = {self.controller.bound(self.n).tolist()}"
             )
-        _advance(w, ix, self.dt, self._nw, self._po, self._r, self._phi, self._gam, self._fo, self._decay, self._tau)
-        self._t = t
+        _advance(w, ix, self.dt, self._nw, self._po, self._r, self._phi, self._gam, self._fo, self._decay, self._tau, q)
+        self._t = t_meas
         return self._tau.copy()
+
+    def _evaluate(self, t: float, dq: np.ndarray) -> int:
+        """The law at the loaded state: the stage kernel (and Pinocchio's terms for model-based)."""
+        w, ix, fp = self.w, self.ix, self.fp
+        if self.rbf:
+            return int(self._stage(0, t, self.dt, w, ix, fp, self._dq))
+        model, data = self.plant.robot.model, self.plant.robot.data
+        flag = self._prepare(0, t, self.dt, w, ix, fp, self._dq)
+        if self.controller.mode == K.MODE_PD:
+            R, C = pin.computeGeneralizedGravity(model, data, self._qp), np.zeros((self.n, self.n))
+        else:
+            R = pin.rnea(model, data, self._qp, dq, self._dal)
+            C = pin.computeCoriolisMatrix(model, data, self._qp, dq)
+        return int(flag | self._model_stage(0, t, self.dt, w, ix, fp, R, C))
+
+    def _velocity_estimate(self) -> np.ndarray:
+        """The observer's x2 = pi_2 / eps (saturated like the law's), before this period's update."""
+        n = self.n
+        y0 = self.ix[K.W_Y0]
+        z = self.w[y0 + 2 * n : y0 + 2 * n + self.nz]
+        obs = self.controller.observer  # type: ignore[attr-defined]
+        v = z[self._po + 1 : self._po + n * self._r : self._r] / obs.eps
+        if obs.velocity_bound is not None:
+            vb = np.broadcast_to(np.asarray(obs.velocity_bound, dtype=float), (n,))
+            v = np.clip(v, -vb, vb)
+        return v
 
     # ----------------------------------------------------------------- its state
     @property

@@ -43,6 +43,17 @@ def test_model_based_at_10_khz_follows_simulate(paper_robot: nb.RobotModel) -> N
     assert np.abs(a - s.q).max() < 0.01 * 0.005  # within 1 % of b (0.4 % over 2 s, measured)
 
 
+@pytest.mark.parametrize(
+    "ctrl", [nb.StateFeedback(), nb.OutputFeedback(k1=50.0, K2=50.0)], ids=["state-feedback", "output-feedback-g50"]
+)
+def test_adaptive_laws_at_10_khz_follow_simulate(paper_robot: nb.RobotModel, ctrl: nb.Controller) -> None:
+    """With the midpoint hold, within 1 % of b over 1 s (a linear deadzone: see the README on the paper's)."""
+    plant = nb.Plant(paper_robot, deadzone=nb.LinearDeadzone())
+    s = nb.simulate(plant, ctrl, duration=1.0, integrator="rk4", dt=1e-4)
+    a = _drive(plant, ctrl, 1.0, 1e-4, measure_dq=not isinstance(ctrl, nb.OutputFeedback))
+    assert np.abs(a - s.q).max() < 0.01 * 0.005
+
+
 def test_state_feedback_converges_to_simulate_as_the_period_shrinks(paper_robot: nb.RobotModel) -> None:
     """The held torque is the only difference: at 1e-5 s the loop is the continuous law to 0.1 % of b."""
     plant = nb.Plant(paper_robot, deadzone=nb.LinearDeadzone(), disturbance=nb.Disturbance.none())
