@@ -51,6 +51,27 @@ def _load(w, ix, q, dq):
 
 
 @njit(cache=True)
+def _load_ahead(w, ix, q, dq, half, observed, po, r, inv_eps, vb):
+    """q + half * v and dq into the state, v the measured dq or the observer's saturated
+    pi_2 / eps (read before this period's update); returns False if q or dq is not finite."""
+    n = ix[K.I_N]
+    y0 = ix[K.W_Y0]
+    oz = y0 + 2 * n
+    ok = True
+    for i in range(n):
+        if observed:
+            v = w[oz + po + i * r + 1] * inv_eps
+            v = min(max(v, -vb[i]), vb[i])
+        else:
+            v = dq[i]
+        w[y0 + i] = q[i] + half * v
+        w[y0 + n + i] = dq[i]
+        if not (math.isfinite(q[i]) and math.isfinite(dq[i])):
+            ok = False
+    return ok
+
+
+@njit(cache=True)
 def _advance(w, ix, dt, nw, po, r, phi, gam, fo, decay, tau_out, qm):
     """z over one period with the measurement qm held: Euler on the weights, exact observer and
     filter; tau out."""
@@ -148,6 +169,12 @@ class Runtime:
             Z[:r, :r], Z[:r, r] = A * self.dt, B * self.dt
             E = _expm(Z)
             self._phi, self._gam, self._r = E[:r, :r].copy(), E[:r, r].copy(), r
+        self._inv_eps, self._vb = 1.0, np.full(n, np.inf)
+        if self.output_feedback:
+            obs = controller.observer  # type: ignore[attr-defined]
+            self._inv_eps = 1.0 / obs.eps
+            if obs.velocity_bound is not None:
+                self._vb = np.ascontiguousarray(np.broadcast_to(np.asarray(obs.velocity_bound, dtype=float), (n,)))
         self._fo, self._decay = -1, 0.0
         if isinstance(controller, StateFeedback) and controller._filter_size(n):
             self._fo = nz - n
@@ -200,9 +227,11 @@ class Runtime:
         if self.hold == "midpoint":
             # the torque held over [t, t + dt] is the law at the period's middle, q predicted
             # half a period ahead with the velocity the controller uses (measured, or estimated)
-            v = dq if not (self.output_feedback and dq is self._dq) else self._velocity_estimate()
+            observed = self.output_feedback and dq is self._dq
             t = t + 0.5 * self.dt
-            if not _load(w, ix, q + (0.5 * self.dt) * v, dq):
+            if not _load_ahead(
+                w, ix, q, dq, 0.5 * self.dt, observed, self._po, max(self._r, 1), self._inv_eps, self._vb
+            ):
                 raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
         elif not _load(w, ix, q, dq):
             raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
@@ -232,18 +261,6 @@ class Runtime:
             R = pin.rnea(model, data, self._qp, dq, self._dal)
             C = pin.computeCoriolisMatrix(model, data, self._qp, dq)
         return int(flag | self._model_stage(0, t, self.dt, w, ix, fp, R, C))
-
-    def _velocity_estimate(self) -> np.ndarray:
-        """The observer's x2 = pi_2 / eps (saturated like the law's), before this period's update."""
-        n = self.n
-        y0 = self.ix[K.W_Y0]
-        z = self.w[y0 + 2 * n : y0 + 2 * n + self.nz]
-        obs = self.controller.observer  # type: ignore[attr-defined]
-        v = z[self._po + 1 : self._po + n * self._r : self._r] / obs.eps
-        if obs.velocity_bound is not None:
-            vb = np.broadcast_to(np.asarray(obs.velocity_bound, dtype=float), (n,))
-            v = np.clip(v, -vb, vb)
-        return v
 
     # ----------------------------------------------------------------- its state
     @property
