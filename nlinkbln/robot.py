@@ -214,11 +214,24 @@ class RobotModel:
         )
 
     @classmethod
-    def builtin(cls, name: str, *, locked_joints: Sequence[str] | Mapping[str, float] | None = ()) -> RobotModel:
-        """Load a built-in robot by name (see :data:`BUILTIN_ROBOTS`)."""
+    def builtin(
+        cls,
+        name: str,
+        *,
+        locked_joints: Sequence[str] | Mapping[str, float] | None = (),
+        unlocked: Sequence[str] = (),
+        also_locked: Sequence[str] = (),
+    ) -> RobotModel:
+        """Load a built-in robot by name (see :data:`BUILTIN_ROBOTS`); the lock arguments as for :meth:`from_urdf`."""
         if name not in BUILTIN_ROBOTS:
             raise RobotModelError(f"unknown built-in robot {name!r}; known: {', '.join(BUILTIN_ROBOTS)}")
-        return cls.from_urdf(builtin_urdf_dir() / BUILTIN_ROBOTS[name], locked_joints=locked_joints or (), source=name)
+        return cls.from_urdf(
+            builtin_urdf_dir() / BUILTIN_ROBOTS[name],
+            locked_joints=locked_joints or (),
+            unlocked=unlocked,
+            also_locked=also_locked,
+            source=name,
+        )
 
     @classmethod
     def from_example_robot_data(
@@ -547,9 +560,7 @@ def load_robot(
     s = os.fspath(spec)
     kw: dict[str, Any] = {"unlocked": unlocked, "also_locked": also_locked}
     if s in BUILTIN_ROBOTS:
-        return RobotModel.from_urdf(
-            builtin_urdf_dir() / BUILTIN_ROBOTS[s], locked_joints=locked_joints or (), source=s, **kw
-        )
+        return RobotModel.builtin(s, locked_joints=locked_joints, **kw)
     if s.lower().endswith((".urdf", ".xml")) or os.sep in s or Path(s).exists():
         return RobotModel.from_urdf(s, locked_joints=() if locked_joints is None else locked_joints, **kw)
     return RobotModel.from_example_robot_data(s, locked_joints=locked_joints, **kw)

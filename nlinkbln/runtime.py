@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 from numba import njit
 
 from . import _kernels as K
@@ -30,24 +29,10 @@ from .controllers.base import Controller
 from .controllers.rbf_blf import OutputFeedback, StateFeedback
 from .exceptions import ConfigurationError
 from .plant import Plant
-from .simulate import _entry_point, build_program
+from .simulate import _entry_point, build_program, model_terms
 from .trajectory import Reference, Sinusoid
 
 __all__ = ["Runtime"]
-
-
-@njit(cache=True)
-def _load(w, ix, q, dq):
-    """q, dq into the state; returns False if either is not finite."""
-    n = ix[K.I_N]
-    y0 = ix[K.W_Y0]
-    ok = True
-    for i in range(n):
-        w[y0 + i] = q[i]
-        w[y0 + n + i] = dq[i]
-        if not (math.isfinite(q[i]) and math.isfinite(dq[i])):
-            ok = False
-    return ok
 
 
 @njit(cache=True)
@@ -233,11 +218,11 @@ class Runtime:
                 w, ix, q, dq, 0.5 * self.dt, observed, self._po, max(self._r, 1), self._inv_eps, self._vb
             ):
                 raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
-        elif not _load(w, ix, q, dq):
+        elif not _load_ahead(w, ix, q, dq, 0.0, False, self._po, max(self._r, 1), self._inv_eps, self._vb):
             raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
         flag = self._evaluate(t, dq)
         if flag & K.OUTSIDE_BARRIER and t != t_meas:  # the prediction left the domain: use the measurement
-            _load(w, ix, q, dq)
+            _load_ahead(w, ix, q, dq, 0.0, False, self._po, max(self._r, 1), self._inv_eps, self._vb)
             t = t_meas
             flag = self._evaluate(t, dq)
         if flag & K.OUTSIDE_BARRIER:
@@ -253,13 +238,9 @@ class Runtime:
         w, ix, fp = self.w, self.ix, self.fp
         if self.rbf:
             return int(self._stage(0, t, self.dt, w, ix, fp, self._dq))
-        model, data = self.plant.robot.model, self.plant.robot.data
+        robot = self.plant.robot
         flag = self._prepare(0, t, self.dt, w, ix, fp, self._dq)
-        if self.controller.mode == K.MODE_PD:
-            R, C = pin.computeGeneralizedGravity(model, data, self._qp), np.zeros((self.n, self.n))
-        else:
-            R = pin.rnea(model, data, self._qp, dq, self._dal)
-            C = pin.computeCoriolisMatrix(model, data, self._qp, dq)
+        R, C = model_terms(self.controller.mode == K.MODE_PD, robot.model, robot.data, self._qp, dq, self._dal)
         return int(flag | self._model_stage(0, t, self.dt, w, ix, fp, R, C))
 
     # ----------------------------------------------------------------- its state

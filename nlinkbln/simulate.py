@@ -148,6 +148,17 @@ def validate_run(
     return reference, duration, dt, q0, dq0, record_every
 
 
+def model_terms(pd: bool, model: Any, data: Any, qp: np.ndarray, dq: np.ndarray, dal: np.ndarray) -> tuple:
+    """(R, C) that :func:`~nlinkbln._kernels.model_stage` takes: PD + gravity gets (G, 0), the
+    model-based law (RNEA(q, q', alpha') = M alpha' + C q' + G, the Coriolis matrix).
+
+    The integration loop binds the same Pinocchio calls inline (it is the hot path).
+    """
+    if pd:
+        return pin.computeGeneralizedGravity(model, data, qp), np.zeros((dq.size, dq.size))
+    return pin.rnea(model, data, qp, dq, dal), pin.computeCoriolisMatrix(model, data, qp, dq)
+
+
 def _check_feasible(plant: Plant, reference: Reference, q0: np.ndarray, duration: float) -> None:
     """Refuse a run whose start pose and reference need more torque than a joint's effort limit.
 
@@ -220,12 +231,8 @@ def evaluate(
         flag = K.rbf_stage(0, float(t), 1e-4, w, ix, fp, np.zeros(n))
     else:
         flag = K.model_prepare(0, float(t), 1e-4, w, ix, fp, np.zeros(n))
-        if controller.mode == K.MODE_PD:
-            R, C = pin.computeGeneralizedGravity(robot.model, robot.data, qp), np.zeros((n, n))
-        else:
-            dal = w[ix[K.W_T] + K.T_DAL * n : ix[K.W_T] + (K.T_DAL + 1) * n]
-            R = pin.rnea(robot.model, robot.data, qp, dq, dal)
-            C = pin.computeCoriolisMatrix(robot.model, robot.data, qp, dq)
+        dal = w[ix[K.W_T] + K.T_DAL * n : ix[K.W_T] + (K.T_DAL + 1) * n]
+        R, C = model_terms(controller.mode == K.MODE_PD, robot.model, robot.data, qp, dq, dal)
         flag |= K.model_stage(0, float(t), 1e-4, w, ix, fp, R, C)
     if flag & K.OUTSIDE_BARRIER:
         e1 = q - reference(float(t), n)[0]
@@ -278,7 +285,7 @@ def simulate(
 
     * ``"adaptive"`` (default): Dormand-Prince 5(4) with its embedded error estimate in the
       max norm, err = max_j |y5_j - y4_j| / (atol + rtol max(|y0_j|, |y5_j|)), and Hairer's
-      PI step-size controller (DOPRI5: safety 0.9, beta 0.04, factors in [0.1, 5]). Steps
+      PI step-size controller (DOPRI5: safety 0.9, beta 0.04, growth per step in [0.2, 10]). Steps
       land exactly on the record times and on the hold boundaries of the disturbance noise,
       and never exceed 0.9 times the method's stability limit on the observer's fastest pole.
       ``dt`` is the first step tried.
@@ -434,7 +441,6 @@ class _Recorder:
     def __init__(self, m: int, n: int, nz: int, controller: Controller) -> None:
         self.n = n
         self.k = 0
-        self.steps = 0
         self.t = np.zeros(m)
         self.y = np.zeros((m, 2 * n))
         self.aux = np.zeros((m, K.N_AUX, n))
@@ -551,7 +557,7 @@ class _Loop:
         self.bound = controller.bound(n)
         refbuf = w[ix[K.W_REF] : ix[K.W_REF] + 3 * n]
         external = reference.kind == K.REF_EXTERNAL
-        self.model_mode = model_mode = controller.mode != K.MODE_RBF
+        model_mode = controller.mode != K.MODE_RBF
         aba = pin.aba
         rnea, cor, grav = pin.rnea, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity
         pd_mode = controller.mode == K.MODE_PD
@@ -572,8 +578,7 @@ class _Loop:
         def stage(s: int, t: float, h: float, ddq: np.ndarray) -> tuple[int, np.ndarray]:
             """Stage s of the step [t, t + h]: kernel(s) and Pinocchio; (flag, q'')."""
             if external:
-                c = 0.0 if s in (0, K.RK4_FINISH) else (K.DP_C[s] if ix[K.I_INTEG] == K.INTEG_DOPRI5 else K.RK_A[s])
-                refbuf[:] = np.concatenate(reference(t + c * h, n))
+                refbuf[:] = np.concatenate(reference(t + K.stage_c(ix, 0 if s == K.RK4_FINISH else s) * h, n))
             if model_mode:
                 flag = prepare(s, t, h, w, ix, fp, ddq)
                 s = 0 if s == K.RK4_FINISH else s
