@@ -9,7 +9,7 @@ from ._numba_cache import choose_cache_dir
 
 choose_cache_dir()  # before numba is imported: it reads NUMBA_CACHE_DIR once
 
-from .barrier import LogBarrier, Quadratic  # noqa: E402
+from .barriers import LogBarrier, Quadratic  # noqa: E402
 from .controllers import (
     Controller,
     GainWarning,

@@ -1,18 +1,24 @@
 """Input deadzones D(tau), applied per joint: the paper's nonlinear one, a linear one, none.
 
 Every deadzone has ``__call__`` (D) and ``inverse`` (the smallest-magnitude input that reaches
-a wanted output). The maths runs in compiled kernels shared with the simulator.
+a wanted output). The maths is the compiled kernels of this module, which the simulator's
+stages call too (one implementation): :func:`deadzone_output` and :func:`deadzone_inverse` read a
+:class:`DeadzoneRecord` (kind, b_r, b_l, m_r, m_l, the inverse's hump table). A new kind is one
+class here plus its branch in :func:`dz_eval` and :func:`dz_inverse`.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+from numba import njit
+from numba.experimental import structref
 
-from . import _kernels as K
 from ._checks import as_tuple, per_joint
+from ._records import F1, F3, INT, Record, RecordProxy, c_array
 from ._serial import register
 from .exceptions import ConfigurationError
 
@@ -22,11 +28,185 @@ __all__ = ["Deadzone", "LinearDeadzone", "NoDeadzone", "NonlinearDeadzone"]
 #: output saturates at the last hump's peak (about 4 * TAU_TABLE_MAX).
 TAU_TABLE_MAX = 2000.0
 
+#: deadzone kinds (DeadzoneRecord.kind)
+DZ_NONE, DZ_LINEAR, DZ_PAPER = 0, 1, 2
 
+
+@structref.register
+class DeadzoneType(Record):
+    """Numba type of :class:`DeadzoneRecord`."""
+
+
+class DeadzoneRecord(RecordProxy):
+    """kind, b_r, b_l, m_r, m_l (n,) and humps (n, K, 3): one joint's parameters at index i."""
+
+
+structref.define_boxing(DeadzoneType, DeadzoneRecord)
+DEADZONE_T = DeadzoneType([("kind", INT), ("b_r", F1), ("b_l", F1), ("m_r", F1), ("m_l", F1), ("humps", F3)])
+
+
+@njit(cache=True)
+def _new_deadzone(kind, b_r, b_l, m_r, m_l, humps):
+    r = structref.new(DEADZONE_T)
+    r.kind, r.b_r, r.b_l, r.m_r, r.m_l, r.humps = kind, b_r, b_l, m_r, m_l, humps
+    return r
+
+
+# ---- the kernels, eq. (2), (85)-(86) -----------------------------------------------------
+@njit(cache=True, inline="always")
+def dz_eval(kind, br, bl, mr, ml, tau):
+    """D(tau) for one joint."""
+    if kind == DZ_NONE:
+        return tau
+    if tau >= br:
+        if kind == DZ_LINEAR:
+            return mr * (tau - br)
+        return 2.0 * (tau - br) * (math.sin(tau) + 1.0)  # eq. (85)
+    if tau <= bl:
+        if kind == DZ_LINEAR:
+            return ml * (tau - bl)
+        d = tau - bl
+        return d * d * d  # eq. (86)
+    return 0.0
+
+
+@njit(cache=True, inline="always")
+def _paper_right(br, tau):
+    return 2.0 * (tau - br) * (math.sin(tau) + 1.0)
+
+
+@njit(cache=True)
+def hump_table(br, tau_max):
+    """Rows (start, argmax, max) of the humps of 2 (tau - br)(sin tau + 1) on [br, tau_max].
+
+    Between consecutive zeros of sin(tau) + 1 the branch is unimodal (a positive increasing
+    line times a log-concave hump), so a golden-section search finds each maximum.
+    """
+    k0 = math.ceil((br - 1.5 * math.pi) / (2.0 * math.pi))
+    zeros = []
+    z = 1.5 * math.pi + 2.0 * math.pi * k0
+    if z <= br:
+        z += 2.0 * math.pi
+    while z < tau_max:
+        zeros.append(z)
+        z += 2.0 * math.pi
+    m = len(zeros)
+    out = np.empty((m, 3))
+    a = br
+    g = 0.5 * (math.sqrt(5.0) - 1.0)
+    for j in range(m):
+        lo, hi = a, zeros[j]
+        x1 = hi - g * (hi - lo)
+        x2 = lo + g * (hi - lo)
+        f1 = _paper_right(br, x1)
+        f2 = _paper_right(br, x2)
+        for _ in range(90):
+            if f1 < f2:
+                lo = x1
+                x1 = x2
+                f1 = f2
+                x2 = lo + g * (hi - lo)
+                f2 = _paper_right(br, x2)
+            else:
+                hi = x2
+                x2 = x1
+                f2 = f1
+                x1 = hi - g * (hi - lo)
+                f1 = _paper_right(br, x1)
+        xm = 0.5 * (lo + hi)
+        out[j, 0] = a
+        out[j, 1] = xm
+        out[j, 2] = _paper_right(br, xm)
+        a = zeros[j]
+    return out
+
+
+@njit(cache=True)
+def dz_inverse(kind, br, bl, mr, ml, humps, u):
+    """The smallest-magnitude tau with D(tau) = u (see READING.md on the paper's branch).
+
+    For the paper's right branch the first hump whose maximum reaches u is found in the
+    table, then its rising side is bisected. A u beyond the table's last hump returns that
+    hump's peak (the largest reachable output). u = 0 returns 0.
+    """
+    if kind == DZ_NONE:
+        return u
+    if u == 0.0:
+        return 0.0
+    if kind == DZ_LINEAR:
+        return br + u / mr if u > 0.0 else bl + u / ml
+    if u < 0.0:
+        return bl - (-u) ** (1.0 / 3.0)
+    m = humps.shape[0]
+    if m == 0:
+        return br  # no hump tabulated (b_r beyond the table's range): nothing above 0 is reachable
+    for j in range(m):
+        if humps[j, 2] >= u:
+            # safeguarded Newton on the rising side [start, argmax], where D is increasing
+            lo, hi = humps[j, 0], humps[j, 1]
+            x = 0.5 * (lo + hi)
+            for _ in range(100):
+                f = _paper_right(br, x) - u
+                if f < 0.0:
+                    lo = x
+                else:
+                    hi = x
+                df = 2.0 * (math.sin(x) + 1.0) + 2.0 * (x - br) * math.cos(x)
+                xn = x - f / df if df > 0.0 else 0.5 * (lo + hi)
+                if not (lo < xn < hi):
+                    xn = 0.5 * (lo + hi)
+                if abs(xn - x) < 1e-14 * (1.0 + abs(x)) or hi - lo < 1e-14 * (1.0 + abs(hi)):
+                    return xn
+                x = xn
+            return x
+    return humps[m - 1, 1]
+
+
+@njit(cache=True, inline="always")
+def deadzone_output(dz, i, tau):
+    """D(tau) of joint i."""
+    return dz_eval(dz.kind, dz.b_r[i], dz.b_l[i], dz.m_r[i], dz.m_l[i], tau)
+
+
+@njit(cache=True, inline="always")
+def deadzone_inverse(dz, i, u):
+    """D^-1(u) of joint i (the smallest-magnitude preimage, see :func:`dz_inverse`)."""
+    return dz_inverse(dz.kind, dz.b_r[i], dz.b_l[i], dz.m_r[i], dz.m_l[i], dz.humps[i], u)
+
+
+@njit(cache=True)
+def _apply(dz, tau):
+    """D on an (m, n) array, joint j in column j."""
+    out = np.empty_like(tau)
+    m, n = tau.shape
+    for a in range(m):
+        for j in range(n):
+            out[a, j] = deadzone_output(dz, j, tau[a, j])
+    return out
+
+
+@njit(cache=True)
+def _apply_inverse(dz, u):
+    """D^-1 on an (m, n) array."""
+    out = np.empty_like(u)
+    m, n = u.shape
+    for a in range(m):
+        for j in range(n):
+            out[a, j] = deadzone_inverse(dz, j, u[a, j])
+    return out
+
+
+# ---- the classes ---------------------------------------------------------------------------
 class Deadzone:
     """Base of the deadzones. Subclasses set ``kind`` and define ``params(n)``."""
 
     kind: ClassVar[int]
+
+    def record(self, n: int, *, with_inverse: bool = True) -> DeadzoneRecord:
+        """The kernels' record for n joints (``with_inverse``: tabulate what the inverse needs)."""
+        P = self.params(n)
+        humps = self.humps(n) if with_inverse else np.zeros((n, 1, 3))
+        return _new_deadzone(self.kind, c_array(P[0]), c_array(P[1]), c_array(P[2]), c_array(P[3]), c_array(humps))
 
     def params(self, n: int) -> np.ndarray:
         """Per-joint parameters as a (4, n) array: rows b_r, b_l, m_r, m_l."""
@@ -45,13 +225,12 @@ class Deadzone:
     def __call__(self, tau: Any) -> np.ndarray:
         """D(tau) for tau of shape (n,) or (m, n) (or a scalar, for one joint)."""
         a, shape = self._as2d(tau)
-        return K.dz_apply(self.kind, self.params(a.shape[1]), a).reshape(shape)
+        return _apply(self.record(a.shape[1], with_inverse=False), a).reshape(shape)
 
     def inverse(self, u: Any) -> np.ndarray:
         """The input tau of smallest magnitude with D(tau) = u (0 for u = 0)."""
         a, shape = self._as2d(u)
-        n = a.shape[1]
-        return K.dz_inverse_apply(self.kind, self.params(n), self.humps(n), a).reshape(shape)
+        return _apply_inverse(self.record(a.shape[1]), a).reshape(shape)
 
 
 @register
@@ -59,7 +238,7 @@ class Deadzone:
 class NoDeadzone(Deadzone):
     """D(tau) = tau."""
 
-    kind: ClassVar[int] = K.DZ_NONE
+    kind: ClassVar[int] = DZ_NONE
 
     def params(self, n: int) -> np.ndarray:  # noqa: D102
         return np.zeros((4, n))
@@ -84,7 +263,7 @@ class LinearDeadzone(Deadzone):
     b_l: Any = -4.5
     m_r: Any = 1.0
     m_l: Any = 1.0
-    kind: ClassVar[int] = K.DZ_LINEAR
+    kind: ClassVar[int] = DZ_LINEAR
 
     def __post_init__(self) -> None:
         for name in ("b_r", "b_l", "m_r", "m_l"):
@@ -117,7 +296,7 @@ class NonlinearDeadzone(Deadzone):
 
     b_r: Any = 2.5
     b_l: Any = -4.5
-    kind: ClassVar[int] = K.DZ_PAPER
+    kind: ClassVar[int] = DZ_PAPER
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "b_r", as_tuple(self.b_r))
@@ -131,7 +310,7 @@ class NonlinearDeadzone(Deadzone):
         return P
 
     def humps(self, n: int) -> np.ndarray:  # noqa: D102
-        tables = [K.hump_table(float(br), TAU_TABLE_MAX) for br in per_joint("deadzone b_r", self.b_r, n)]
+        tables = [hump_table(float(br), TAU_TABLE_MAX) for br in per_joint("deadzone b_r", self.b_r, n)]
         k = min(t.shape[0] for t in tables)
         return np.ascontiguousarray(np.stack([t[:k] for t in tables]))
 

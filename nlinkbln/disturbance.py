@@ -1,4 +1,9 @@
-"""External disturbances f_dis(t) of eq. (1): the paper's, none, and seeded noise on top."""
+"""External disturbances f_dis(t) of eq. (1): the paper's, none, and seeded noise on top.
+
+The maths is the kernels :func:`disturbance` and :func:`disturbance_known` of this module (the
+simulator's stages and :meth:`Disturbance.__call__` both run them), reading a
+:class:`DisturbanceRecord`.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +12,69 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
+from numba.experimental import structref
 
 from ._checks import as_tuple, per_joint, positive_scalar
+from ._records import F1, F2, FLOAT, Record, RecordProxy, c_array
 from ._serial import register
 from .exceptions import ConfigurationError
 
 __all__ = ["Disturbance"]
+
+
+@structref.register
+class DisturbanceType(Record):
+    """Numba type of :class:`DisturbanceRecord`."""
+
+
+class DisturbanceRecord(RecordProxy):
+    """amplitude A, rate r, frequency w (n,), the held noise samples (m, n) and their hold time."""
+
+
+structref.define_boxing(DisturbanceType, DisturbanceRecord)
+DISTURBANCE_T = DisturbanceType(
+    [("amplitude", F1), ("rate", F1), ("frequency", F1), ("noise", F2), ("noise_dt", FLOAT)]
+)
+
+
+@njit(cache=True)
+def _new_disturbance(amplitude, rate, frequency, noise, noise_dt):
+    r = structref.new(DISTURBANCE_T)
+    r.amplitude, r.rate, r.frequency, r.noise, r.noise_dt = amplitude, rate, frequency, noise, noise_dt
+    return r
+
+
+@njit(cache=True, inline="always")
+def disturbance_known(dis, t, i):
+    """The deterministic part A (1 - exp(-r t)) sin(w t) of f_dis_i(t) (what a model may know)."""
+    return dis.amplitude[i] * (1.0 - math.exp(-dis.rate[i] * t)) * math.sin(dis.frequency[i] * t)
+
+
+@njit(cache=True, inline="always")
+def disturbance(dis, t, tn, i):
+    """f_dis_i(t) = A (1 - exp(-r t)) sin(w t) + the Gaussian noise sample held at time tn.
+
+    The simulator passes the midpoint of the integration step as tn, so every stage of a step
+    that ends on a hold boundary reads the interval's own sample.
+    """
+    f = disturbance_known(dis, t, i)
+    rows = dis.noise.shape[0]
+    if rows > 0:
+        k = int(tn / dis.noise_dt)
+        if k >= rows:
+            k = rows - 1
+        f += dis.noise[k, i]
+    return f
+
+
+@njit(cache=True)
+def _sample(dis, ts, n):
+    out = np.empty((ts.size, n))
+    for a in range(ts.size):
+        for i in range(n):
+            out[a, i] = disturbance(dis, ts[a], ts[a], i)
+    return out
 
 
 @register
@@ -89,11 +151,13 @@ class Disturbance:
             duration: Horizon of the noise table (default: max(t)); the simulator uses the
                 run's duration, so the same seed gives the same samples.
         """
-        ts = np.atleast_1d(np.asarray(t, dtype=float))
-        P = self.params(n)
-        f = P[0] * (1.0 - np.exp(-P[1] * ts[:, None])) * np.sin(P[2] * ts[:, None])
-        if self.noise_std > 0:
-            table = self.noise_table(n, float(duration if duration is not None else ts.max()))
-            k = np.minimum((ts / self.noise_dt).astype(int), table.shape[0] - 1)
-            f = f + table[k]
+        ts = c_array(np.atleast_1d(np.asarray(t, dtype=float)))
+        f = _sample(self.record(n, float(duration if duration is not None else ts.max())), ts, n)
         return f[0] if np.ndim(t) == 0 else f
+
+    def record(self, n: int, duration: float) -> DisturbanceRecord:
+        """The kernels' record for n joints, with the noise samples covering [0, duration]."""
+        P = self.params(n)
+        return _new_disturbance(
+            c_array(P[0]), c_array(P[1]), c_array(P[2]), c_array(self.noise_table(n, duration)), float(self.noise_dt)
+        )

@@ -8,6 +8,8 @@ For one joint with measured x1 and order r >= 2:
 and x1' is estimated as pi_2 / eps. (Eq. 47 prints +lambda_1; the minus sign of Lemma 2 is
 right, see READING.md.) The observer is linear in its own state, so a step with the input
 interpolated linearly over the step (first-order hold) is exact: :meth:`exact_step`.
+
+The kernels :func:`estimate` and :func:`derivative` read an :class:`ObserverRecord`.
 """
 
 from __future__ import annotations
@@ -16,12 +18,66 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
+from numba.experimental import structref
 
 from ._checks import as_tuple, finite, per_joint, positive_scalar
+from ._records import F1, FLOAT, INT, Record, RecordProxy, c_array
 from ._serial import register
 from .exceptions import ConfigurationError
 
 __all__ = ["HighGainObserver"]
+
+
+@structref.register
+class ObserverType(Record):
+    """Numba type of :class:`ObserverRecord`."""
+
+
+class ObserverRecord(RecordProxy):
+    """order r, eps, 1/eps, lambda (r - 1,) and the velocity bound V (n,)."""
+
+
+structref.define_boxing(ObserverType, ObserverRecord)
+OBSERVER_T = ObserverType([("order", INT), ("eps", FLOAT), ("inv_eps", FLOAT), ("lam", F1), ("vmax", F1)])
+
+
+@njit(cache=True)
+def _new_observer(order, eps, lam, vmax):
+    r = structref.new(OBSERVER_T)
+    r.order, r.eps, r.inv_eps, r.lam, r.vmax = order, eps, 1.0 / eps, lam, vmax
+    return r
+
+
+@njit(cache=True, inline="always")
+def estimate(obs, pi, i):
+    """sat(pi_2 / eps) of joint i, eq. (50) (pi: (n r,) row-major; sat at +-V_i, Khalil)."""
+    v = pi[i * obs.order + 1] * obs.inv_eps
+    vm = obs.vmax[i]
+    return min(max(v, -vm), vm)
+
+
+@njit(cache=True, inline="always")
+def derivative(obs, pi, x1, dpi):
+    """pi' of Lemma 2 with (46)-(47) as corrected in READING.md, for every joint."""
+    r = obs.order
+    inv_eps = obs.inv_eps
+    lam = obs.lam
+    for i in range(x1.size):
+        b0 = i * r
+        for j in range(r - 1):
+            dpi[b0 + j] = pi[b0 + j + 1] * inv_eps
+        acc = -pi[b0] + x1[i]
+        for j in range(r - 1):
+            acc -= lam[j] * pi[b0 + r - 1 - j]
+        dpi[b0 + r - 1] = acc * inv_eps
+
+
+@njit(cache=True)
+def _derivative_rows(obs, pi, x1):
+    out = np.empty_like(pi)
+    derivative(obs, pi, x1, out)
+    return out
 
 
 @register
@@ -95,14 +151,23 @@ class HighGainObserver:
         """Largest dt for which classic RK4 is stable on the observer (|dt lambda| < 2.78)."""
         return 2.78 / float(np.max(np.abs(self.poles())))
 
+    def record(self, n: int) -> ObserverRecord:
+        """The kernels' record for n joints."""
+        vb = (
+            np.full(n, np.inf)
+            if self.velocity_bound is None
+            else per_joint("observer velocity_bound", self.velocity_bound, n)
+        )
+        return _new_observer(self.order, float(self.eps), c_array(self.lam), c_array(vb))
+
     def derivative(self, pi: Any, x1: Any) -> np.ndarray:
-        """pi' for pi of shape (n, r) and x1 of shape (n,)."""
-        A, B = self.matrices()
+        """pi' for pi of shape (n, r) and x1 of shape (n,) (the simulator's kernel)."""
         p = np.asarray(pi, dtype=float)
-        return p @ A.T + np.asarray(x1, dtype=float)[:, None] * B
+        x = c_array(np.atleast_1d(np.asarray(x1, dtype=float)))
+        return _derivative_rows(self.record(x.size), c_array(p.ravel()), x).reshape(p.shape)
 
     def estimate(self, pi: Any) -> np.ndarray:
-        """x1' estimate pi_2 / eps, eq. (50), for pi of shape (n, r)."""
+        """x1' estimate pi_2 / eps, eq. (50), for pi of shape (n, r) (without the velocity bound)."""
         return np.asarray(pi, dtype=float)[:, 1] / self.eps
 
     def initial_state(self, q0: Any) -> np.ndarray:

@@ -1,19 +1,98 @@
-"""The simulated plant, eq. (1): M q'' + C q' + G + f_dis(t) = D(tau), plus URDF damping."""
+"""The simulated plant, eq. (1): M q'' + C q' + G + f_dis(t) = D(tau), plus URDF damping.
+
+The kernel :func:`plant_input` forms the generalized force that Pinocchio's ABA receives,
+sat(D(tau)) - f_dis(t) - d q', from a :class:`PlantRecord`.
+"""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
+from numba.experimental import structref
 
 from ._checks import per_joint
-from .deadzone import Deadzone, NonlinearDeadzone
-from .disturbance import Disturbance
+from ._integrate import NONFINITE
+from ._records import F1, I1, INT, Record, RecordProxy, c_array, c_int_array
+from .deadzone import DEADZONE_T, Deadzone, NonlinearDeadzone, deadzone_output
+from .disturbance import DISTURBANCE_T, Disturbance, disturbance
 from .exceptions import ConfigurationError
 from .robot import RobotModel
 
 __all__ = ["Plant"]
+
+
+@structref.register
+class PlantType(Record):
+    """Numba type of :class:`PlantRecord`."""
+
+
+class PlantRecord(RecordProxy):
+    """The joint map, damping, actuator limits, deadzone and disturbance of a plant."""
+
+
+structref.define_boxing(PlantType, PlantRecord)
+PLANT_T = PlantType(
+    [
+        ("idx_q", I1),  # each joint's first entry in Pinocchio's q
+        ("continuous", I1),  # 1: a continuous joint, (cos, sin) in Pinocchio's q
+        ("damping", F1),  # d (n,)
+        ("saturate", INT),  # 1: clip the received torque at the effort limits
+        ("effort", F1),  # the received-torque limits (n,)
+        ("cmd_lo", F1),  # D^-1(-effort): the command range
+        ("cmd_hi", F1),  # D^-1(effort)
+        ("deadzone", DEADZONE_T),
+        ("disturbance", DISTURBANCE_T),
+    ]
+)
+
+
+@njit(cache=True)
+def _new_plant(idx_q, continuous, damping, saturate, effort, cmd_lo, cmd_hi, deadzone, dist):
+    r = structref.new(PLANT_T)
+    r.idx_q, r.continuous, r.damping, r.saturate, r.effort = idx_q, continuous, damping, saturate, effort
+    r.cmd_lo, r.cmd_hi, r.deadzone, r.disturbance = cmd_lo, cmd_hi, deadzone, dist
+    return r
+
+
+@njit(cache=True, inline="always")
+def plant_input(plant, work, t, tn, dq, s):
+    """u = sat(D(tau)) - f_dis(t) - d q' into work.u (tau from work.tau); returns a flag.
+
+    sat clips the torque the joint receives at its effort limit (``saturate``). The received
+    torque and f_dis go to work.dtau and work.fdis. At stage 0 the outputs are copied to
+    work.rec, the values a record keeps. ``tn``: the time the held noise sample is read at.
+    """
+    tau, dtau, fdis, u = work.tau, work.dtau, work.fdis, work.u
+    dz, dis, damp = plant.deadzone, plant.disturbance, plant.damping
+    sat, eff = plant.saturate, plant.effort
+    flag = 0
+    for i in range(u.size):
+        d = deadzone_output(dz, i, tau[i])
+        if sat == 1:
+            lim = eff[i]
+            d = min(max(d, -lim), lim)
+        f = disturbance(dis, t, tn, i)
+        dtau[i] = d
+        fdis[i] = f
+        v = d - f - damp[i] * dq[i]
+        u[i] = v
+        if not math.isfinite(v):
+            flag = NONFINITE
+    if s == 0:
+        out, rec = work.out, work.rec
+        for a in range(out.shape[0]):
+            for i in range(u.size):
+                rec[a, i] = out[a, i]
+    return flag
+
+
+@njit(cache=True)
+def _force(plant, work, t, dq):
+    return plant_input(plant, work, t, t, dq, 1)
 
 
 @dataclass(eq=False)
@@ -116,11 +195,33 @@ class Plant:
         """Number of joints."""
         return self.robot.n
 
+    def record(self, duration: float) -> PlantRecord:
+        """The kernels' record, with the disturbance's noise samples covering [0, duration]."""
+        n = self.n
+        lo, hi = self.command_limits()
+        saturate = 1 if self.saturation and np.any(np.isfinite(self.effort_vector)) else 0
+        return _new_plant(
+            c_int_array(self.robot._idx_q),
+            c_int_array([1 if c else 0 for c in self.robot._continuous]),
+            c_array(self.damping_vector),
+            saturate,
+            c_array(self.received_limits()),
+            c_array(lo),
+            c_array(hi),
+            self.deadzone.record(n),
+            self.disturbance.record(n, duration),
+        )
+
     def generalized_force(self, t: float, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """sat(D(tau)) - f_dis(t) - d * dq, the force ABA receives (sat: the effort limits)."""
-        lim = self.received_limits()
-        received = np.clip(self.deadzone(np.asarray(tau, dtype=float)), -lim, lim)
-        return received - self.disturbance(t, self.n) - self.damping_vector * dq
+        """sat(D(tau)) - f_dis(t) - d * dq, the force ABA receives (sat: the effort limits; the
+        simulator's kernel, noise read at t)."""
+        from ._integrate import Workspace
+
+        n = self.n
+        work = Workspace(n, self.robot.model.nq, 0)
+        work.out[0] = per_joint("tau", tau, n)
+        _force(self.record(max(float(t), 1.0)), work.record, float(t), c_array(per_joint("dq", dq, n)))
+        return work.u.copy()
 
     def accel(self, t: float, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """q'' of eq. (1) for the commanded torque tau (before the deadzone)."""

@@ -4,21 +4,157 @@
 
 The paper's "sigma = 100" is read as eta^2 = 100 (eta = 10), as in the authors' public
 code; ``s`` is an optional per-input scale (1 for the paper).
+
+The kernel :func:`network` (the basis, W^T S and the update law (29)-(30) for every joint)
+reads a :class:`NetworkRecord`: the centres, 1/eta^2, 1/s, Gamma_i and sigma_i, and the
+factorisation of a basis whose nodes share one width.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
+from numba.experimental import structref
 
-from ._checks import as_tuple
+from ._checks import as_tuple, per_joint
+from ._records import F1, F2, I1, I2, INT, Record, RecordProxy, c_array, c_int_array
 from ._serial import register
 from .exceptions import ConfigurationError
 
 __all__ = ["RBFNetwork"]
+
+
+@structref.register
+class NetworkType(Record):
+    """Numba type of :class:`NetworkRecord`."""
+
+
+class NetworkRecord(RecordProxy):
+    """One network and its adaptation law (see :func:`network`)."""
+
+
+structref.define_boxing(NetworkType, NetworkRecord)
+NETWORK_T = NetworkType(
+    [
+        ("nodes", INT),  # N (0: no network)
+        ("dim", INT),  # d
+        ("centres", F2),  # (N, d)
+        ("inv_eta2", F1),  # 1 / eta_k^2 (N,)
+        ("inv_scale", F1),  # 1 / s_j (d,)
+        ("gamma", F1),  # Gamma_i (n,)
+        ("sigma", F1),  # sigma_i (n,)
+        ("factored", INT),  # 1: one width, S from per-input factors
+        ("grid", INT),  # 1: a full grid in product order (S by outer products)
+        ("fac_values", F1),  # the distinct centre coordinates (U,)
+        ("fac_input", I1),  # the input of each (U,)
+        ("fac_index", I2),  # node k, input j -> its factor (N, d); unused on a grid
+        ("grid_counts", I1),  # factors per input on a grid (d,)
+    ]
+)
+
+
+@njit(cache=True)
+def _new_network(nodes, dim, centres, inv_eta2, inv_scale, gamma, sigma, factored, grid, values, inputs, index, counts):
+    r = structref.new(NETWORK_T)
+    r.nodes, r.dim, r.centres, r.inv_eta2, r.inv_scale = nodes, dim, centres, inv_eta2, inv_scale
+    r.gamma, r.sigma, r.factored, r.grid = gamma, sigma, factored, grid
+    r.fac_values, r.fac_input, r.fac_index, r.grid_counts = values, inputs, index, counts
+    return r
+
+
+def empty_network_record(n: int) -> NetworkRecord:
+    """The record of an absent network (no nodes: its output is 0)."""
+    z1, zi = np.zeros(0), np.zeros(0, dtype=np.int64)
+    return _new_network(
+        0, 0, np.zeros((0, 0)), z1, z1, np.zeros(n), np.zeros(n), 0, 0, z1, zi, np.zeros((0, 0), dtype=np.int64), zi
+    )
+
+
+@njit(cache=True, inline="always")
+def basis(net, X, xo, S, F):
+    """S(X[xo : xo + d]) into S[:N] (eq. 7); F is scratch for the per-input factors."""
+    N, d = net.nodes, net.dim
+    isc = net.inv_scale
+    if net.factored == 1:
+        # one eta for all nodes: exp(-sum_j a_j) = prod_j exp(-a_j), with one factor per
+        # distinct centre coordinate (8 exponentials for the paper's 2^4 grid, not 16)
+        ie = net.inv_eta2[0]
+        vals, inp = net.fac_values, net.fac_input
+        for a in range(vals.size):
+            j = inp[a]
+            diff = (X[xo + j] - vals[a]) * isc[j]
+            F[a] = math.exp(-diff * diff * ie)
+        if net.grid == 1:
+            # a full grid in lexicographic order: S is the outer product of the per-input
+            # factors, built in place (2 + 4 + 8 + 16 products for 2^4)
+            S[0] = 1.0
+            size = 1
+            base = 0
+            counts = net.grid_counts
+            for j in range(d):
+                m = counts[j]
+                for a in range(size - 1, -1, -1):
+                    sa = S[a]
+                    for c in range(m - 1, -1, -1):
+                        S[a * m + c] = sa * F[base + c]
+                size *= m
+                base += m
+        else:
+            idx = net.fac_index
+            for k in range(N):
+                p = 1.0
+                for j in range(d):
+                    p *= F[idx[k, j]]
+                S[k] = p
+    else:
+        c, ie = net.centres, net.inv_eta2
+        for k in range(N):  # eq. (7)
+            acc = 0.0
+            for j in range(d):
+                diff = (X[xo + j] - c[k, j]) * isc[j]
+                acc += diff * diff
+            S[k] = math.exp(-acc * ie[k])
+
+
+@njit(cache=True, inline="always")
+def network(net, X, perjoint, e2, W, dW, S, F, out):
+    """W_i^T S(X_i) per joint into out, and the update law (29)/(30) into dW.
+
+    W, dW: (N x n) row-major, column i is joint i's W_i. X: per joint, joint i's four inputs
+    at 4 i; globally, all 4n inputs (one basis for every joint). W_i' = -Gamma_i (S e2_i + sigma_i W_i).
+    """
+    N = net.nodes
+    n = out.size
+    if N == 0:
+        for i in range(n):
+            out[i] = 0.0
+        return
+    gam, sig = net.gamma, net.sigma
+    for i in range(n):
+        if perjoint == 1 or i == 0:
+            basis(net, X, 4 * i if perjoint == 1 else 0, S, F)
+        gi, si, ei = gam[i], sig[i], e2[i]
+        acc = 0.0
+        for k in range(N):
+            wk = W[k * n + i]
+            sk = S[k]
+            acc += wk * sk
+            dW[k * n + i] = -gi * (sk * ei + si * wk)  # eq. (29)-(30), (55)-(56)
+        out[i] = acc
+
+
+@njit(cache=True)
+def _basis_rows(net, X):
+    S = np.empty((X.shape[0], net.nodes))
+    F = np.empty(max(net.fac_values.size, 1))
+    for a in range(X.shape[0]):
+        basis(net, X[a], 0, S[a], F)
+    return S
 
 
 @register
@@ -119,10 +255,56 @@ class RBFNetwork:
         return c, eta**2, np.broadcast_to(np.asarray(self.scale, dtype=float), (c.shape[1],)).copy()
 
     def basis(self, X: Any) -> np.ndarray:
-        """S(X) for X of shape (d,) -> (N,), or (m, d) -> (m, N)."""
-        c, eta2, sc = self.arrays()
+        """S(X) for X of shape (d,) -> (N,), or (m, d) -> (m, N) (the simulator's kernel)."""
         x = np.asarray(X, dtype=float)
-        if x.shape[-1] != c.shape[1]:
-            raise ConfigurationError(f"RBF input must have {c.shape[1]} entries, got shape {x.shape}")
-        d = (x[..., None, :] - c) / sc
-        return np.exp(-np.sum(d * d, axis=-1) / eta2)
+        if x.shape[-1] != self.dim:
+            raise ConfigurationError(f"RBF input must have {self.dim} entries, got shape {x.shape}")
+        S = _basis_rows(self.record(1, 1.0, 0.0), c_array(x.reshape(-1, self.dim)))
+        return S[0] if x.ndim == 1 else S.reshape(x.shape[:-1] + (self.nodes,))
+
+    def record(self, n: int, gamma: Any, sigma: Any, *, name: str = "network") -> NetworkRecord:
+        """The kernels' record with Gamma_i and sigma_i of the update law, for n joints."""
+        c, eta2, sc = self.arrays()
+        g = per_joint(f"{name} gamma", gamma, n, positive=True)
+        sg = per_joint(f"{name} sigma", sigma, n, nonneg=True)
+        fac = _factorisation(c, eta2)
+        N, d = c.shape
+        if fac is None:
+            values, inputs, index, counts, grid = np.zeros(0), np.zeros(0), np.zeros((0, d)), np.zeros(0), 0
+        else:
+            values, inputs, index = fac
+            grid = 1 if index.ndim == 1 else 0
+            counts = index[1:] if grid else np.zeros(0)
+            index = np.zeros((0, d)) if grid else index
+        return _new_network(
+            N, d, c_array(c), c_array(1.0 / eta2), c_array(1.0 / sc), c_array(g), c_array(sg),
+            0 if fac is None else 1, grid, c_array(values), c_int_array(inputs), c_int_array(index),
+            c_int_array(counts),
+        )  # fmt: skip
+
+
+def _factorisation(c: np.ndarray, eta2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Per-input factors of a basis whose nodes share one width, when that saves exponentials.
+
+    Returns (values, input index of each value, node x input index into the values), or None
+    when the widths differ or the distinct centre coordinates are not fewer than the nodes.
+    For a full grid in product order the last item is ``[-1, count per input]`` instead.
+    """
+    if not np.all(eta2 == eta2[0]):
+        return None
+    values: list[float] = []
+    dims: list[int] = []
+    idx = np.empty(c.shape, dtype=float)
+    for j in range(c.shape[1]):
+        uniq, inv = np.unique(c[:, j], return_inverse=True)
+        idx[:, j] = len(values) + inv
+        values.extend(uniq.tolist())
+        dims.extend([j] * len(uniq))
+    if len(values) >= c.shape[0]:
+        return None
+    counts = [int(np.sum(np.asarray(dims) == j)) for j in range(c.shape[1])]
+    axes = [np.unique(c[:, j]) for j in range(c.shape[1])]
+    if np.array_equal(c, np.array(list(itertools.product(*axes)))):
+        # a full grid in product order: the kernel builds S by outer products ([-1, counts])
+        return np.array(values), np.array(dims, dtype=float), np.array([-1.0, *counts])
+    return np.array(values), np.array(dims, dtype=float), idx

@@ -23,66 +23,61 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from . import _kernels as K
+from . import _integrate as K
 from ._checks import per_joint, positive_scalar
 from .controllers.base import Controller
-from .controllers.rbf_blf import OutputFeedback, StateFeedback
 from .exceptions import ConfigurationError
 from .plant import Plant
-from .simulate import _entry_point, build_program, model_terms
+from .simulate import _entry_point, build_system, model_terms
 from .trajectory import Reference, Sinusoid
 
 __all__ = ["Runtime"]
 
 
 @njit(cache=True)
-def _load_ahead(w, ix, q, dq, half, observed, po, r, inv_eps, vb):
-    """q + half * v and dq into the state, v the measured dq or the observer's saturated
+def _load_ahead(y0, q, dq, half, observed, po, r, inv_eps, vb):
+    """q + half * v and dq into the state y0, v the measured dq or the observer's saturated
     pi_2 / eps (read before this period's update); returns False if q or dq is not finite."""
-    n = ix[K.I_N]
-    y0 = ix[K.W_Y0]
-    oz = y0 + 2 * n
+    n = q.size
+    oz = 2 * n
     ok = True
     for i in range(n):
         if observed:
-            v = w[oz + po + i * r + 1] * inv_eps
+            v = y0[oz + po + i * r + 1] * inv_eps
             v = min(max(v, -vb[i]), vb[i])
         else:
             v = dq[i]
-        w[y0 + i] = q[i] + half * v
-        w[y0 + n + i] = dq[i]
+        y0[i] = q[i] + half * v
+        y0[n + i] = dq[i]
         if not (math.isfinite(q[i]) and math.isfinite(dq[i])):
             ok = False
     return ok
 
 
 @njit(cache=True)
-def _advance(w, ix, dt, nw, po, r, phi, gam, fo, decay, tau_out, qm):
-    """z over one period with the measurement qm held: Euler on the weights, exact observer and
-    filter; tau out."""
-    n = ix[K.I_N]
-    y0, ks = ix[K.W_Y0], ix[K.W_K]
-    oz, ozd = y0 + 2 * n, ks + 2 * n
+def _advance(z, zd, tau, dt, nw, po, r, phi, gam, fo, decay, tau_out, qm):
+    """z over one period with the measurement qm held: Euler on the weights (slope zd), exact
+    observer and filter; tau out."""
+    n = tau.size
     for j in range(nw):
-        w[oz + j] += dt * w[ozd + j]
-    otau = ix[K.W_AUX] + K.A_TAU * n
+        z[j] += dt * zd[j]
     for i in range(n):
-        tau_out[i] = w[otau + i]
+        tau_out[i] = tau[i]
     if r > 0:
+        new = np.empty(r)
         for i in range(n):
-            b0 = oz + po + i * r
-            new = np.empty(r)
+            b0 = po + i * r
             for a in range(r):
                 acc = gam[a] * qm[i]
                 for c in range(r):
-                    acc += phi[a, c] * w[b0 + c]
+                    acc += phi[a, c] * z[b0 + c]
                 new[a] = acc
             for a in range(r):
-                w[b0 + a] = new[a]
+                z[b0 + a] = new[a]
     if fo >= 0:
         for i in range(n):
-            j = oz + fo + i
-            w[j] = tau_out[i] + (w[j] - tau_out[i]) * decay
+            j = fo + i
+            z[j] = tau_out[i] + (z[j] - tau_out[i]) * decay
 
 
 class Runtime:
@@ -122,28 +117,25 @@ class Runtime:
         self.dt = positive_scalar("dt", dt)
         robot = plant.robot
         self.n = n = robot.n
-        self.w, self.ix, self.fp = build_program(plant, controller, self.reference, duration=1.0)
-        self.nz = nz = controller.state_size(n)
-        self.rbf = controller.mode == K.MODE_RBF
-        self.output_feedback = isinstance(controller, OutputFeedback)
+        self.system = build_system(plant, controller, self.reference, duration=1.0)
+        self.work = work = self.system.work
+        self.nz = controller.state_size(n)
         self._tau = np.zeros(n)
-        w, ix, fp = self.w, self.ix, self.fp
-        self._qp = w[ix[K.W_QP] : ix[K.W_QP] + robot.model.nq]
-        self._dal = w[ix[K.W_T] + K.T_DAL * n : ix[K.W_T] + (K.T_DAL + 1) * n]
+        self._qp = work.qp
+        self._dal = work.dalpha
         self._dq = np.zeros(n)
         zero = np.zeros(n)
-        if self.rbf:
-            self._stage = _entry_point(K.rbf_stage, (0, 0.0, self.dt, w, ix, fp, zero))
-        else:
-            self._prepare = _entry_point(K.model_prepare, (0, 0.0, self.dt, w, ix, fp, zero))
-            self._model_stage = _entry_point(K.model_stage, (0, 0.0, self.dt, w, ix, fp, zero, np.zeros((n, n))))
-        # the parts of z and their discrete maps
-        nw = 0
-        if isinstance(controller, StateFeedback):
-            nw = sum(controller._nodes()) * n
-        self._nw = nw
-        self._po, self._r = nw, 0
+        sysrec, law = self.system.record, self.system.law
+        self._first = _entry_point(controller.kernels[0], (0, 0.0, self.dt, sysrec, law, zero))
+        if controller.terms != "none":
+            self._finish = _entry_point(controller.kernels[1], (0, 0.0, self.dt, sysrec, law, zero, np.zeros((n, n))))
+        # the parts of z and their discrete maps (see Controller.state_parts)
+        parts = controller.state_parts(n)
+        self._nw = sum(sl.stop - sl.start for name, sl in parts.items() if name in ("W", "W_tau"))
+        self._po, self._r = 0, 0
         self._phi, self._gam = np.zeros((1, 1)), np.zeros(1)
+        self._inv_eps, self._vb = 1.0, np.full(n, np.inf)
+        self.output_feedback = "pi" in parts
         if self.output_feedback:
             obs = controller.observer  # type: ignore[attr-defined]
             A, B = obs.matrices()
@@ -154,16 +146,15 @@ class Runtime:
             Z[:r, :r], Z[:r, r] = A * self.dt, B * self.dt
             E = _expm(Z)
             self._phi, self._gam, self._r = E[:r, :r].copy(), E[:r, r].copy(), r
-        self._inv_eps, self._vb = 1.0, np.full(n, np.inf)
-        if self.output_feedback:
-            obs = controller.observer  # type: ignore[attr-defined]
+            self._po = parts["pi"].start
             self._inv_eps = 1.0 / obs.eps
             if obs.velocity_bound is not None:
                 self._vb = np.ascontiguousarray(np.broadcast_to(np.asarray(obs.velocity_bound, dtype=float), (n,)))
         self._fo, self._decay = -1, 0.0
-        if isinstance(controller, StateFeedback) and controller._filter_size(n):
-            self._fo = nz - n
-            self._decay = math.exp(-self.dt / controller.tau_filter_time)
+        if "tau_f" in parts:
+            self._fo = parts["tau_f"].start
+            self._decay = math.exp(-self.dt / controller.tau_filter_time)  # type: ignore[attr-defined]
+        self._parts = parts
         self._t: float | None = None
 
     @classmethod
@@ -178,9 +169,8 @@ class Runtime:
         n = self.n
         q0 = per_joint("q0", q0, n)
         dq0 = np.zeros(n) if dq0 is None else per_joint("dq0", dq0, n)
-        y0 = self.ix[K.W_Y0]
-        self.w[y0 + 2 * n : y0 + 2 * n + self.nz] = self.controller.initial_state(n, q0, dq0)
-        self.w[self.ix[K.W_TAUH] : self.ix[K.W_TAUH] + n] = 0.0
+        self.work.z()[:] = self.controller.initial_state(n, q0, dq0)
+        self.work.tau_hold[:] = 0.0
         self._t = None
 
     def step(self, t: float, q: Any, dq: Any = None) -> np.ndarray:
@@ -207,67 +197,64 @@ class Runtime:
             dq = np.asarray(dq, dtype=float)
             if dq.shape != (self.n,):
                 raise ConfigurationError(f"dq has shape {dq.shape}, expected ({self.n},)")
-        w, ix = self.w, self.ix
+        y0 = self.work.y0
         t_meas = t
         if self.hold == "midpoint":
             # the torque held over [t, t + dt] is the law at the period's middle, q predicted
             # half a period ahead with the velocity the controller uses (measured, or estimated)
             observed = self.output_feedback and dq is self._dq
             t = t + 0.5 * self.dt
-            if not _load_ahead(
-                w, ix, q, dq, 0.5 * self.dt, observed, self._po, max(self._r, 1), self._inv_eps, self._vb
-            ):
+            if not _load_ahead(y0, q, dq, 0.5 * self.dt, observed, self._po, max(self._r, 1), self._inv_eps, self._vb):
                 raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
-        elif not _load_ahead(w, ix, q, dq, 0.0, False, self._po, max(self._r, 1), self._inv_eps, self._vb):
+        elif not _load_ahead(y0, q, dq, 0.0, False, self._po, max(self._r, 1), self._inv_eps, self._vb):
             raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
         flag = self._evaluate(t, dq)
         if flag & K.OUTSIDE_BARRIER and t != t_meas:  # the prediction left the domain: use the measurement
-            _load_ahead(w, ix, q, dq, 0.0, False, self._po, max(self._r, 1), self._inv_eps, self._vb)
+            _load_ahead(y0, q, dq, 0.0, False, self._po, max(self._r, 1), self._inv_eps, self._vb)
             t = t_meas
             flag = self._evaluate(t, dq)
         if flag & K.OUTSIDE_BARRIER:
             raise ConfigurationError(
                 f"e1 at t = {t:g} s is outside the barrier's domain |e1| < b = {self.controller.bound(self.n).tolist()}"
             )
-        _advance(w, ix, self.dt, self._nw, self._po, self._r, self._phi, self._gam, self._fo, self._decay, self._tau, q)
+        work = self.work
+        _advance(
+            work.z(), work.zdot(), work.row("tau"), self.dt, self._nw, self._po, self._r, self._phi, self._gam,
+            self._fo, self._decay, self._tau, q,
+        )  # fmt: skip
         self._t = t_meas
         return self._tau.copy()
 
     def _evaluate(self, t: float, dq: np.ndarray) -> int:
-        """The law at the loaded state: the stage kernel (and Pinocchio's terms for model-based)."""
-        w, ix, fp = self.w, self.ix, self.fp
-        if self.rbf:
-            return int(self._stage(0, t, self.dt, w, ix, fp, self._dq))
+        """The law at the loaded state: the stage kernel (and Pinocchio's terms if it needs them)."""
+        sysrec, law = self.system.record, self.system.law
+        flag = self._first(0, t, self.dt, sysrec, law, self._dq)
+        terms = self.controller.terms
+        if terms == "none":
+            return int(flag)
         robot = self.plant.robot
-        flag = self._prepare(0, t, self.dt, w, ix, fp, self._dq)
-        R, C = model_terms(self.controller.mode == K.MODE_PD, robot.model, robot.data, self._qp, dq, self._dal)
-        return int(flag | self._model_stage(0, t, self.dt, w, ix, fp, R, C))
+        R, C = model_terms(terms, robot.model, robot.data, self._qp, dq, self._dal)
+        return int(flag | self._finish(0, t, self.dt, sysrec, law, R, C))
 
     # ----------------------------------------------------------------- its state
     @property
     def state(self) -> dict[str, np.ndarray]:
-        """The named parts of z: ``W`` and ``W_tau`` (nodes x n), ``pi`` (n x r), ``tau_f`` (n,)."""
+        """The named parts of z (``Controller.state_parts``): ``W`` and ``W_tau`` (nodes x n),
+        ``pi`` (n x r), ``tau_f`` (n,)."""
+        z = self.work.z()
         n = self.n
-        y0 = self.ix[K.W_Y0]
-        z = self.w[y0 + 2 * n : y0 + 2 * n + self.nz]
         out: dict[str, np.ndarray] = {}
-        if isinstance(self.controller, StateFeedback):
-            N1, N2 = self.controller._nodes()
-            out["W"] = z[: N1 * n].reshape(N1, n).copy()
-            if N2:
-                out["W_tau"] = z[N1 * n : (N1 + N2) * n].reshape(N2, n).copy()
-        if self._r:
-            out["pi"] = z[self._po : self._po + n * self._r].reshape(n, self._r).copy()
-        if self._fo >= 0:
-            out["tau_f"] = z[self._fo : self._fo + n].copy()
+        for name, sl in self._parts.items():
+            part = z[sl].copy()
+            out[name] = (
+                part.reshape(-1, n) if name in ("W", "W_tau") else (part.reshape(n, -1) if name == "pi" else part)
+            )
         return out
 
     def save_state(self, path: str | Path) -> Path:
         """Write z (and the last step's time) to an .npz: a warm start for :meth:`load_state`."""
-        n = self.n
-        y0 = self.ix[K.W_Y0]
         path = Path(path)
-        np.savez(path, z=self.w[y0 + 2 * n : y0 + 2 * n + self.nz], t=np.nan if self._t is None else self._t)
+        np.savez(path, z=self.work.z(), t=np.nan if self._t is None else self._t)
         return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
 
     def load_state(self, path: str | Path) -> None:
@@ -276,7 +263,5 @@ class Runtime:
             z = f["z"]
         if z.shape != (self.nz,):
             raise ConfigurationError(f"{path}: a state of {z.size} entries, this controller has {self.nz}")
-        n = self.n
-        y0 = self.ix[K.W_Y0]
-        self.w[y0 + 2 * n : y0 + 2 * n + self.nz] = z
+        self.work.z()[:] = z
         self._t = None

@@ -11,68 +11,28 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from . import _kernels as K
+from . import _integrate as K
 from ._checks import per_joint, positive_scalar
 from ._numba_cache import announce_compilation
-from ._program import Program
+from ._records import RecordProxy
 from ._serial import to_plain
+from ._system import System, build_system
 from .controllers.base import Controller, GainWarning
-from .controllers.rbf_blf import OutputFeedback
 from .exceptions import ConfigurationError
 from .plant import Plant
 from .result import SimulationResult, package_versions
-from .trajectory import FunctionReference, Quintic, Reference, Sinusoid
+from .trajectory import REF_EXTERNAL, FunctionReference, Quintic, Reference, Sinusoid
 
-__all__ = ["INTEGRATORS", "build_program", "evaluate", "max_step", "simulate", "validate_run"]
+__all__ = ["INTEGRATORS", "build_system", "evaluate", "max_step", "model_terms", "simulate", "validate_run"]
 
 DIVERGENCE_Q = K.DIVERGENCE_Q
 #: The integrators of :func:`simulate`.
 INTEGRATORS = ("adaptive", "rk4")
 #: Default tolerances of the adaptive integrator, and its smallest step [s].
 DEFAULT_RTOL, DEFAULT_ATOL, MIN_STEP, MAX_STEPS = 1e-6, 1e-8, 1e-9, 4_000_000
-#: Dormand-Prince 5(4)'s stability limit on the negative real axis (|h lambda|).
+#: Dormand-Prince 5(4)'s and classic RK4's stability limits on the negative real axis (|h lambda|).
 DOPRI5_STABILITY = 3.3
-
-
-def build_program(
-    plant: Plant, controller: Controller, reference: Reference, *, duration: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pack plant, controller and reference into the kernels' (w, ix, fp). Validates all."""
-    robot = plant.robot
-    n = robot.n
-    prog = Program(n, robot.model.nq, controller.state_size(n))
-    controller.pack(prog, plant)
-    prog.ix[K.I_DZKIND] = plant.deadzone.kind
-    prog.put(K.F_DZ, plant.deadzone.params(n))
-    if controller.mode == K.MODE_MODEL:
-        humps = plant.deadzone.humps(n)
-        prog.ix[K.I_NHUMP] = humps.shape[1]
-        prog.put(K.F_HUMP, humps)
-    prog.put(K.F_DIS, plant.disturbance.params(n))
-    noise = plant.disturbance.noise_table(n, duration)
-    prog.ix[K.I_NNOISE] = noise.shape[0]
-    prog.put(K.F_NOISE, noise if noise.size else np.zeros(1))
-    prog.put(K.F_NOISEDT, [plant.disturbance.noise_dt])
-    prog.put(K.F_DAMP, plant.damping_vector)
-    prog.ix[K.I_SAT] = 1 if plant.saturation and np.any(np.isfinite(plant.effort_vector)) else 0
-    prog.put(K.F_EFF, plant.received_limits())
-    prog.put(K.F_CMD, np.concatenate(plant.command_limits()))
-    if K.F_KAPPA not in prog.filled:
-        prog.put(K.F_KAPPA, np.ones(n))
-    if K.F_KP not in prog.filled:
-        prog.put(K.F_KP, np.zeros(n * n))
-    if K.F_E2G not in prog.filled:
-        prog.put(K.F_E2G, np.ones(n))
-    if K.F_VMAX not in prog.filled:
-        prog.put(K.F_VMAX, np.full(n, np.inf))
-    table = reference.table(n)
-    prog.ix[K.I_REFKIND] = reference.kind
-    prog.ix[K.I_NREF] = table.shape[0]
-    prog.put(K.F_REF, table)
-    for i in range(n):
-        prog.ix[K.I_QMAP + i] = robot._idx_q[i]
-        prog.ix[K.I_QMAP + n + i] = 1 if robot._continuous[i] else 0
-    return prog.finish()
+RK4_STABILITY = 2.78
 
 
 def validate_run(
@@ -130,10 +90,11 @@ def validate_run(
             "tau_feedback = 'previous-step' holds the torque over one fixed step; use integrator = 'rk4' "
             "with it, or tau_feedback = 'filtered' with the adaptive integrator"
         )
-    if integrator == "rk4" and isinstance(controller, OutputFeedback) and dt > controller.observer.max_rk4_step():
+    rate, what = controller.fastest_mode()
+    if integrator == "rk4" and rate > 0 and dt > RK4_STABILITY / rate:
         raise ConfigurationError(
-            f"dt = {dt:g} s is too long for the observer (eps = {controller.observer.eps:g}): RK4 needs "
-            f"dt <= {controller.observer.max_rk4_step():.3g} s; lower dt or raise eps"
+            f"dt = {dt:g} s is too long for {what}: RK4 needs dt <= {RK4_STABILITY / rate:.3g} s; lower dt"
+            + (" or raise eps" if "observer" in what else "")
         )
     _check_feasible(plant, reference, q0, duration)
     if record_every is None:
@@ -144,17 +105,17 @@ def validate_run(
 
     with warnings.catch_warnings():  # the run itself warns about gains, once
         warnings.simplefilter("ignore", GainWarning)
-        build_program(plant, controller, reference, duration=duration)  # gains, networks, lengths
+        build_system(plant, controller, reference, duration=duration)  # gains, networks, lengths
     return reference, duration, dt, q0, dq0, record_every
 
 
-def model_terms(pd: bool, model: Any, data: Any, qp: np.ndarray, dq: np.ndarray, dal: np.ndarray) -> tuple:
-    """(R, C) that :func:`~nlinkbln._kernels.model_stage` takes: PD + gravity gets (G, 0), the
-    model-based law (RNEA(q, q', alpha') = M alpha' + C q' + G, the Coriolis matrix).
+def model_terms(terms: str, model: Any, data: Any, qp: np.ndarray, dq: np.ndarray, dal: np.ndarray) -> tuple:
+    """(R, C) that a controller's ``finish`` kernel takes, for its ``terms``: "gravity" gets
+    (G(q), 0), "rnea+coriolis" (RNEA(q, q', alpha') = M alpha' + C q' + G, the Coriolis matrix).
 
     The integration loop binds the same Pinocchio calls inline (it is the hot path).
     """
-    if pd:
+    if terms == "gravity":
         return pin.computeGeneralizedGravity(model, data, qp), np.zeros((dq.size, dq.size))
     return pin.rnea(model, data, qp, dq, dal), pin.computeCoriolisMatrix(model, data, qp, dq)
 
@@ -216,44 +177,33 @@ def evaluate(
     n = plant.n
     q = per_joint("q", q, n)
     dq = per_joint("dq", dq, n)
-    w, ix, fp = build_program(plant, controller, reference, duration=max(float(t), 1.0))
-    nz = controller.state_size(n)
-    y0 = ix[K.W_Y0]
-    w[y0 : y0 + n], w[y0 + n : y0 + 2 * n] = q, dq
-    w[y0 + 2 * n : y0 + 2 * n + nz] = controller.initial_state(n, q, dq) if z is None else np.asarray(z, dtype=float)
+    system = build_system(plant, controller, reference, duration=max(float(t), 1.0))
+    work = system.work
+    nz = system.nz
+    work.y0[:n], work.y0[n : 2 * n] = q, dq
+    work.y0[2 * n :] = controller.initial_state(n, q, dq) if z is None else np.asarray(z, dtype=float)
     if tau_prev is not None:
-        w[ix[K.W_TAUH] : ix[K.W_TAUH] + n] = per_joint("tau_prev", tau_prev, n)
-    if reference.kind == K.REF_EXTERNAL:
-        w[ix[K.W_REF] : ix[K.W_REF] + 3 * n] = np.concatenate(reference(float(t), n))
+        work.tau_hold[:] = per_joint("tau_prev", tau_prev, n)
+    if reference.kind == REF_EXTERNAL:
+        system.external[:] = np.array(reference(float(t), n))
     robot = plant.robot
-    qp = w[ix[K.W_QP] : ix[K.W_QP] + robot.model.nq]
-    if controller.mode == K.MODE_RBF:
-        flag = K.rbf_stage(0, float(t), 1e-4, w, ix, fp, np.zeros(n))
+    kernels = controller.kernels
+    if controller.terms == "none":
+        flag = kernels[0](0, float(t), 1e-4, system.record, system.law, np.zeros(n))
     else:
-        flag = K.model_prepare(0, float(t), 1e-4, w, ix, fp, np.zeros(n))
-        dal = w[ix[K.W_T] + K.T_DAL * n : ix[K.W_T] + (K.T_DAL + 1) * n]
-        R, C = model_terms(controller.mode == K.MODE_PD, robot.model, robot.data, qp, dq, dal)
-        flag |= K.model_stage(0, float(t), 1e-4, w, ix, fp, R, C)
+        flag = kernels[0](0, float(t), 1e-4, system.record, system.law, np.zeros(n))
+        R, C = model_terms(controller.terms, robot.model, robot.data, work.qp, dq, work.dalpha)
+        flag |= kernels[1](0, float(t), 1e-4, system.record, system.law, R, C)
     if flag & K.OUTSIDE_BARRIER:
         e1 = q - reference(float(t), n)[0]
         raise ConfigurationError(
             f"e1 = {e1.tolist()} is outside the barrier's domain |e1| < b = {controller.bound(n).tolist()}"
         )
-    u = w[ix[K.W_U] : ix[K.W_U] + n]
-    aux = w[ix[K.W_AUX] : ix[K.W_AUX] + K.N_AUX * n].reshape(K.N_AUX, n).copy()
-    ks = ix[K.W_K]
-    return {
-        "tau": aux[K.A_TAU],
-        "dtau": aux[K.A_DTAU],
-        "e1": aux[K.A_E1],
-        "e2": aux[K.A_E2],
-        "barrier": aux[K.A_BAR],
-        "qd": aux[K.A_QD],
-        "dqd": aux[K.A_DQD],
-        "fdis": aux[K.A_FDIS],
-        "ddq": pin.aba(plant.true_robot.model, plant.true_robot.data, qp, dq, u).copy(),
-        "zdot": w[ks + 2 * n : ks + 2 * n + nz].copy(),
-    }
+    out = {name: work.row(name).copy() for name in ("tau", "dtau", "e1", "e2", "qd", "dqd", "fdis")}
+    out["barrier"] = work.row("bar").copy()
+    out["ddq"] = pin.aba(plant.true_robot.model, plant.true_robot.data, work.qp, dq, work.u).copy()
+    out["zdot"] = work.k[0, 2 * n : 2 * n + nz].copy()
+    return out
 
 
 def simulate(
@@ -350,16 +300,17 @@ def simulate(
     robot = plant.robot
     n = robot.n
     bound = controller.bound(n)
-    w, ix, fp = build_program(plant, controller, reference, duration=duration)
-    ix[K.I_INTEG] = K.INTEG_DOPRI5 if integrator == "adaptive" else K.INTEG_RK4
-    nz = controller.state_size(n)
-    ny = 2 * n + nz
-    y0 = ix[K.W_Y0]
-    w[y0 : y0 + n] = q0
-    w[y0 + n : y0 + 2 * n] = dq0
-    w[y0 + 2 * n : y0 + ny] = controller.initial_state(n, q0, dq0)
+    system = build_system(
+        plant, controller, reference, duration=duration,
+        integrator=K.INTEG_DOPRI5 if integrator == "adaptive" else K.INTEG_RK4,
+    )  # fmt: skip
+    nz = system.nz
+    y0 = system.work.y0
+    y0[:n] = q0
+    y0[n : 2 * n] = dq0
+    y0[2 * n :] = controller.initial_state(n, q0, dq0)
 
-    loop = _Loop(plant, controller, reference, w, ix, fp, dt, progress, duration)
+    loop = _Loop(plant, controller, reference, system, dt, progress, duration)
     loop.stop_unconstrained = bool(stop_on_violation) and not controller.constrained
     t_start = time.perf_counter()
     if integrator == "rk4":
@@ -402,7 +353,7 @@ def simulate(
         steps=loop.accepted,
         rejected_steps=loop.rejected,
         versions=package_versions(),
-        z_final=w[y0 + 2 * n : y0 + ny].copy(),
+        z_final=y0[2 * n :].copy(),
     )
 
 
@@ -412,16 +363,17 @@ def max_step(plant: Plant, controller: Controller, reference: Reference, record_
     The smallest of: the record interval; the hold time of the disturbance noise (when there
     is noise: it is piecewise constant, and steps land on its boundaries); a tenth of the
     reference's shortest period; and 0.9 times Dormand-Prince's stability limit (3.3 on the
-    negative real axis) over the observer's fastest pole, so that the error controller does
-    not hunt at the edge of stability.
+    negative real axis) over the controller's fastest internal mode (the observer's fastest
+    pole), so that the error controller does not hunt at the edge of stability.
     """
     h = record_dt
     dist = plant.disturbance
     if dist.noise_std > 0:
         h = min(h, dist.noise_dt)
     h = min(h, 0.1 * _shortest_period(reference))
-    if isinstance(controller, OutputFeedback):
-        h = min(h, 0.9 * DOPRI5_STABILITY / float(np.max(np.abs(controller.observer.poles()))))
+    rate, _ = controller.fastest_mode()
+    if rate > 0:
+        h = min(h, 0.9 * DOPRI5_STABILITY / rate)
     return h
 
 
@@ -443,40 +395,38 @@ class _Recorder:
         self.k = 0
         self.t = np.zeros(m)
         self.y = np.zeros((m, 2 * n))
-        self.aux = np.zeros((m, K.N_AUX, n))
+        self.out = np.zeros((m, len(K.OUTPUTS), n))
         self.blocks = controller.weight_blocks(n)
         self.wn = np.zeros((m, len(self.blocks)))
 
-    def add(self, t: float, w: np.ndarray, ix: np.ndarray, *, finite_only: bool = False) -> None:
+    def add(self, t: float, work: K.Workspace, *, finite_only: bool = False) -> None:
         k, n = self.k, self.n
-        y0 = ix[K.W_Y0]
-        if finite_only:
-            aux = w[ix[K.W_AUX] : ix[K.W_AUX] + K.N_AUX * n]
-            if not (np.all(np.isfinite(w[y0 : y0 + 2 * n])) and np.all(np.isfinite(aux))):
-                return  # a diverged run keeps its finite samples only: no NaN in a result
+        y0 = work.y0
+        if finite_only and not (np.all(np.isfinite(y0[: 2 * n])) and np.all(np.isfinite(work.rec))):
+            return  # a diverged run keeps its finite samples only: no NaN in a result
         self.t[k] = t
-        self.y[k] = w[y0 : y0 + 2 * n]
-        self.aux[k] = w[ix[K.W_AUX] : ix[K.W_AUX] + K.N_AUX * n].reshape(K.N_AUX, n)
-        z = w[y0 + 2 * n :]
+        self.y[k] = y0[: 2 * n]
+        self.out[k] = work.rec
+        z = y0[2 * n :]
         for b, (_, sl) in enumerate(self.blocks):
             self.wn[k, b] = np.linalg.norm(z[sl])
         self.k += 1
 
     def result(self, **kw: Any) -> SimulationResult:
         m, n = self.k, self.n
-        a = self.aux[:m]
+        a = {name: self.out[:m, j].copy() for j, name in enumerate(K.OUTPUTS)}
         return SimulationResult(
             t=self.t[:m].copy(),
             q=self.y[:m, :n].copy(),
             dq=self.y[:m, n:].copy(),
-            qd=a[:, K.A_QD].copy(),
-            dqd=a[:, K.A_DQD].copy(),
-            e1=a[:, K.A_E1].copy(),
-            e2=a[:, K.A_E2].copy(),
-            tau=a[:, K.A_TAU].copy(),
-            dtau=a[:, K.A_DTAU].copy(),
-            fdis=a[:, K.A_FDIS].copy(),
-            dq_hat=a[:, K.A_X2].copy(),
+            qd=a["qd"],
+            dqd=a["dqd"],
+            e1=a["e1"],
+            e2=a["e2"],
+            tau=a["tau"],
+            dtau=a["dtau"],
+            fdis=a["fdis"],
+            dq_hat=a["x2"],
             weight_norms=self.wn[:m].copy(),
             weight_names=[name for name, _ in self.blocks],
             **kw,
@@ -488,16 +438,18 @@ def _entry_point(kernel: Any, args: tuple[Any, ...]) -> Any:
 
     Calling it skips numba's per-call type and layout dispatch (about 0.2 us of the 1.4 us a
     stage call costs), so the checks it skips are made here, once: ``args`` must be the very
-    arrays (or arrays of the same kind as those) the loop passes, and each array must be
-    C-contiguous float64 or int64, since the entry point reads raw memory in that layout.
+    records and arrays (or ones of the same kind as those) the loop passes, and each array must
+    be C-contiguous float64 or int64, since the entry point reads raw memory in that layout.
     Falls back to the dispatcher if numba's internals differ.
 
     Raises:
-        ConfigurationError: An argument is not a C-contiguous float64/int64 array or a scalar.
+        ConfigurationError: An argument is not a record, a C-contiguous float64/int64 array or a scalar.
     """
     from numba import typeof
 
     for k, a in enumerate(args):
+        if isinstance(a, RecordProxy):
+            continue
         if isinstance(a, np.ndarray):
             if a.dtype not in (np.float64, np.int64) or not a.flags.c_contiguous:
                 raise ConfigurationError(
@@ -505,7 +457,9 @@ def _entry_point(kernel: Any, args: tuple[Any, ...]) -> Any:
                     f"{'C' if a.flags.c_contiguous else 'non-C'} layout; expected C-contiguous float64 or int64"
                 )
         elif not isinstance(a, (int, float)):
-            raise ConfigurationError(f"argument {k} of kernel {kernel.__name__} is a {type(a).__name__}, not a number")
+            raise ConfigurationError(
+                f"argument {k} of kernel {kernel.__name__} is a {type(a).__name__}, not a record, array or number"
+            )
     sig = tuple(typeof(a) for a in args)
     done = announce_compilation()
     kernel.compile(sig)
@@ -530,64 +484,62 @@ class _Loop:
         plant: Plant,
         controller: Controller,
         reference: Reference,
-        w: np.ndarray,
-        ix: np.ndarray,
-        fp: np.ndarray,
+        system: System,
         dt: float,
         progress: Callable[[float, float], None] | None,
         duration: float,
     ) -> None:
         robot = plant.robot
         self.robot, self.controller, self.reference = robot, controller, reference
-        self.w, self.ix, self.fp = w, ix, fp
+        self.system = system
+        self.work = work = system.work
+        sysrec, law = system.record, system.law
         self.dt, self.duration, self.progress = dt, duration, progress
         self.n = n = robot.n
         self.accepted = 0
         self.rejected = 0
         self.stop_unconstrained = False
-        model, data = robot.model, robot.data  # the nominal model: the model-based law's M, C, G
+        model, data = robot.model, robot.data  # the nominal model: the law's M, C, G
         truth = plant.true_robot  # the plant's (its inertias off by the model error, if any)
         pmodel, pdata = truth.model, truth.data
-        ys = ix[K.W_YS]
-        self.qp = qp = w[ix[K.W_QP] : ix[K.W_QP] + robot.model.nq]
-        self.dqs = dqs = w[ys + n : ys + 2 * n]
-        self.u = u = w[ix[K.W_U] : ix[K.W_U] + n]
-        self.e1_row = w[ix[K.W_T] + K.A_E1 * n : ix[K.W_T] + (K.A_E1 + 1) * n]
-        self.aux_e1 = w[ix[K.W_AUX] + K.A_E1 * n : ix[K.W_AUX] + (K.A_E1 + 1) * n]
+        self.qp = qp = work.qp
+        self.dqs = dqs = work.ys[n : 2 * n]
+        self.u = u = work.u
+        self.e1_row = work.row("e1", recorded=False)
+        self.aux_e1 = work.row("e1")
         self.bound = controller.bound(n)
-        refbuf = w[ix[K.W_REF] : ix[K.W_REF] + 3 * n]
-        external = reference.kind == K.REF_EXTERNAL
-        model_mode = controller.mode != K.MODE_RBF
+        self.noise_dt = plant.disturbance.noise_dt if plant.disturbance.noise_std > 0 else 0.0
+        refbuf = system.external
+        external = reference.kind == REF_EXTERNAL
+        terms = controller.terms
         aba = pin.aba
         rnea, cor, grav = pin.rnea, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity
-        pd_mode = controller.mode == K.MODE_PD
         no_c = np.zeros((n, n))
-        dal = w[ix[K.W_T] + K.T_DAL * n : ix[K.W_T] + (K.T_DAL + 1) * n]
+        dal = work.dalpha
         # the arrays Pinocchio returns in the loop, checked once against the compiled signatures
         q_pin, dq0 = qp.copy(), dqs.copy()
         ddq0 = aba(pmodel, pdata, q_pin, dq0, u.copy())
-        R0 = rnea(model, data, q_pin, dq0, dq0) if not pd_mode else grav(model, data, q_pin)
-        C0 = cor(model, data, q_pin, dq0) if not pd_mode else no_c
-        if model_mode:
-            prepare = _entry_point(K.model_prepare, (0, 0.0, dt, w, ix, fp, ddq0))
-            model_stage = _entry_point(K.model_stage, (0, 0.0, dt, w, ix, fp, R0, C0))
-        else:
-            self.rbf_stage = rbf_stage = _entry_point(K.rbf_stage, (0, 0.0, dt, w, ix, fp, ddq0))
-        self.fast = not external and not model_mode
+        R0 = rnea(model, data, q_pin, dq0, dq0)
+        C0 = cor(model, data, q_pin, dq0)
+        first = _entry_point(controller.kernels[0], (0, 0.0, dt, sysrec, law, ddq0))
+        if terms != "none":
+            finish = _entry_point(controller.kernels[1], (0, 0.0, dt, sysrec, law, R0, C0))
+        self.first = first
+        self.sysrec, self.law = sysrec, law
+        self.fast = not external and terms == "none"
+        FINISH = K.RK4_FINISH
 
         def stage(s: int, t: float, h: float, ddq: np.ndarray) -> tuple[int, np.ndarray]:
-            """Stage s of the step [t, t + h]: kernel(s) and Pinocchio; (flag, q'')."""
+            """Stage s of the step [t, t + h]: kernel(s), the terms, ABA; (flag, q'')."""
             if external:
-                refbuf[:] = np.concatenate(reference(t + K.stage_c(ix, 0 if s == K.RK4_FINISH else s) * h, n))
-            if model_mode:
-                flag = prepare(s, t, h, w, ix, fp, ddq)
-                s = 0 if s == K.RK4_FINISH else s
-                if pd_mode:
-                    flag |= model_stage(s, t, h, w, ix, fp, grav(model, data, qp), no_c)
+                refbuf[:] = np.array(reference(t + K.stage_c(work.record, 0 if s == FINISH else s) * h, n))
+            flag = first(s, t, h, sysrec, law, ddq)
+            if terms != "none":
+                s = 0 if s == FINISH else s
+                if terms == "gravity":
+                    flag |= finish(s, t, h, sysrec, law, grav(model, data, qp), no_c)
                 else:
-                    flag |= model_stage(s, t, h, w, ix, fp, rnea(model, data, qp, dqs, dal), cor(model, data, qp, dqs))
-            else:
-                flag = rbf_stage(s, t, h, w, ix, fp, ddq)
+                    flag |= finish(s, t, h, sysrec, law, rnea(model, data, qp, dqs, dal), cor(model, data, qp, dqs))
             return flag, aba(pmodel, pdata, qp, dqs, u)
 
         self.stage = stage
@@ -618,10 +570,10 @@ class _Loop:
     # ------------------------------------------------------------------- RK4
     def run_rk4(self, nsteps: int, record_every: int, rec: _Recorder) -> tuple[str, float, str]:
         """Fixed-step RK4 (the hot path: one kernel and one ABA call per stage)."""
-        w, ix, fp, dt = self.w, self.ix, self.fp, self.dt
+        work, sysrec, law, dt = self.work, self.sysrec, self.law, self.dt
         model, data, qp, dqs, u, aba = self.model, self.data, self.qp, self.dqs, self.u, self.aba
         stage, fast, progress, duration = self.stage, self.fast, self.progress, self.duration
-        rbf_stage: Any = self.rbf_stage if fast else None
+        kernel: Any = self.first if fast else None
         n = self.n
         status, message = "completed", ""
         t = 0.0
@@ -635,13 +587,13 @@ class _Loop:
             for j in range(nsteps + 1):
                 t = j * dt
                 if fast:
-                    flag = rbf_stage(FINISH if j else 0, t, dt, w, ix, fp, ddq)
+                    flag = kernel(FINISH if j else 0, t, dt, sysrec, law, ddq)
                     ddq = aba(model, data, qp, dqs, u)
                 else:
                     flag, ddq = stage(FINISH if j else 0, t, dt, ddq)
                 recorded = j % record_every == 0 or j == nsteps or bool(flag & fatal)
                 if recorded:
-                    rec.add(t, w, ix, finite_only=bool(flag & NONF))
+                    rec.add(t, work, finite_only=bool(flag & NONF))
                     self.accepted = j
                     if self._violated_unconstrained():
                         flag |= OUT
@@ -652,11 +604,11 @@ class _Loop:
                     progress(t, duration)
                 ddq_s0 = ddq
                 if fast:
-                    f1 = rbf_stage(1, t, dt, w, ix, fp, ddq)
+                    f1 = kernel(1, t, dt, sysrec, law, ddq)
                     ddq = aba(model, data, qp, dqs, u)
-                    f2 = rbf_stage(2, t, dt, w, ix, fp, ddq)
+                    f2 = kernel(2, t, dt, sysrec, law, ddq)
                     ddq = aba(model, data, qp, dqs, u)
-                    f3 = rbf_stage(3, t, dt, w, ix, fp, ddq)
+                    f3 = kernel(3, t, dt, sysrec, law, ddq)
                     ddq = aba(model, data, qp, dqs, u)
                 else:
                     f1, ddq = stage(1, t, dt, ddq)
@@ -672,7 +624,7 @@ class _Loop:
                     for st in range(1, failed_stage + 1):  # again, to read the failing stage's e1
                         _, ddq = stage(st, t, dt, ddq)
                     if not recorded:
-                        rec.add(t, w, ix)
+                        rec.add(t, work)
                     self.accepted = j
                     break
             if failed_stage:
@@ -704,7 +656,7 @@ class _Loop:
 
     def _interrupted(self, t: float, rec: _Recorder) -> tuple[str, float, str]:
         if rec.k == 0 or rec.t[rec.k - 1] != t:
-            rec.add(t, self.w, self.ix, finite_only=True)
+            rec.add(t, self.work, finite_only=True)
         return "interrupted", t, f"interrupted by the user at t = {t:.6g} s"
 
     # -------------------------------------------------------------- adaptive
@@ -712,16 +664,16 @@ class _Loop:
         self, record_dt: float, hmax: float, rtol: float, atol: float, hmin: float, max_steps: int, rec: _Recorder
     ) -> tuple[str, float, str]:
         """Dormand-Prince 5(4) with rejection at the barrier and steps landing on the record times."""
-        w, ix, stage = self.w, self.ix, self.stage
+        work, wrec, stage = self.work, self.work.record, self.stage
         progress, duration = self.progress, self.duration
         OUT, NONF = K.OUTSIDE_BARRIER, K.NONFINITE
         bad_flags = NONF | (OUT if self.controller.constrained else 0)
-        noise = self.controller_noise_dt()
+        noise = self.noise_dt
         error, accept = K.dp_error, K.dp_accept
         t = 0.0
         h = min(self.dt, hmax)
         flag, ddq0 = stage(0, 0.0, h, np.zeros(self.n))
-        rec.add(0.0, w, ix, finite_only=bool(flag & NONF))
+        rec.add(0.0, work, finite_only=bool(flag & NONF))
         if flag & NONF:
             return "diverged", 0.0, "the controller's output at t = 0 is not finite"
         k_rec = 1
@@ -734,7 +686,7 @@ class _Loop:
         try:
             while t < duration * (1 - 1e-12):
                 if self.accepted + self.rejected >= max_steps:
-                    rec.add(t, w, ix)
+                    rec.add(t, work)
                     return (
                         "step_too_small",
                         t,
@@ -762,12 +714,12 @@ class _Loop:
                 if fail:
                     at_floor = h <= hmin * 1.000001
                     if fail == 6 and at_floor and not (flag & NONF):
-                        e, _ = error(h, w, ix, ddq, rtol, atol)
+                        e, _ = error(h, wrec, ddq, rtol, atol)
                         if e <= 1.0:  # an accurate step whose new state is outside: a real violation
-                            accept(w, ix)
+                            accept(wrec)
                             t = t_break if landing else t + h
                             self.accepted += 1
-                            rec.add(t, w, ix)
+                            rec.add(t, work)
                             joint, ratio = self._worst_joint(self.aux_e1)
                             return (
                                 "constraint_violated",
@@ -789,14 +741,14 @@ class _Loop:
                         return "step_too_small", t, f"at t = {t:.6g} s {why}"
                     h = max(0.25 * h, hmin)
                     continue
-                err, comp = error(h, w, ix, ddq, rtol, atol)
+                err, comp = error(h, wrec, ddq, rtol, atol)
                 if err <= 1.0:
-                    flag = accept(w, ix)
+                    flag = accept(wrec)
                     t = t_break if landing else t + h
                     ddq0 = ddq
                     self.accepted += 1
                     if flag & NONF:
-                        rec.add(t, w, ix, finite_only=True)
+                        rec.add(t, work, finite_only=True)
                         return (
                             "diverged",
                             t,
@@ -810,7 +762,7 @@ class _Loop:
                         # carry the last sample's slope into the new interval)
                         _, ddq0 = stage(0, t, h, ddq0)
                     if landing and t_break == t_rec:
-                        rec.add(t, w, ix)
+                        rec.add(t, work)
                         k_rec += 1
                         t_rec = k_rec * record_dt
                         if self._violated_unconstrained():
@@ -845,13 +797,9 @@ class _Loop:
                         )
                     h = h_new
             if rec.t[rec.k - 1] != t:
-                rec.add(t, w, ix)
+                rec.add(t, work)
         except KeyboardInterrupt:
             return self._interrupted(t, rec)
         if progress is not None:
             progress(min(t, duration), duration)
         return status, t, message
-
-    def controller_noise_dt(self) -> float:
-        """The noise hold time when the plant has noise (steps land on its boundaries), else 0."""
-        return float(self.fp[self.ix[K.F_NOISEDT]]) if self.ix[K.I_NNOISE] > 0 else 0.0

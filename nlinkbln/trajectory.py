@@ -1,19 +1,24 @@
 """Reference trajectories t -> (q_d, q_d', q_d'').
 
-The sinusoid and the quintic are evaluated by the same compiled kernel the simulator uses;
-a user callable is evaluated in Python at every RK stage (slower, but any function works).
+The sinusoid and the quintic are evaluated by the compiled kernel :func:`reference` of this
+module, which the simulator's stages call too; a user callable is evaluated in Python at every
+RK stage (slower, but any function works) and reaches the kernel through the record's
+``external`` buffer.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
+from numba.experimental import structref
 
-from . import _kernels as K
 from ._checks import as_tuple, per_joint
+from ._records import F2, INT, Record, RecordProxy, c_array
 from ._serial import register
 from .exceptions import ConfigurationError
 
@@ -21,23 +26,95 @@ __all__ = ["FunctionReference", "Quintic", "Reference", "Sinusoid"]
 
 RefTriple = tuple[np.ndarray, np.ndarray, np.ndarray]
 
+#: reference kinds (ReferenceRecord.kind)
+REF_SINE, REF_QUINTIC, REF_EXTERNAL = 0, 1, 2
+
+
+@structref.register
+class ReferenceType(Record):
+    """Numba type of :class:`ReferenceRecord`."""
+
+
+class ReferenceRecord(RecordProxy):
+    """kind, its parameter table, and ``external`` (3, n): q_d, q_d', q_d'' written by Python."""
+
+
+structref.define_boxing(ReferenceType, ReferenceRecord)
+REFERENCE_T = ReferenceType([("kind", INT), ("table", F2), ("external", F2)])
+
+
+@njit(cache=True)
+def _new_reference(kind, table, external):
+    r = structref.new(REFERENCE_T)
+    r.kind, r.table, r.external = kind, table, external
+    return r
+
+
+@njit(cache=True, inline="always")
+def reference(ref, t, qd, dqd, ddqd):
+    """q_d, q_d', q_d'' at time t into qd, dqd, ddqd (n entries each)."""
+    n = qd.size
+    tab = ref.table
+    if ref.kind == REF_SINE:  # rows: offset, amplitude, frequency, phase
+        for i in range(n):
+            off, amp, om, ph = tab[0, i], tab[1, i], tab[2, i], tab[3, i]
+            s, c = math.sin(om * t + ph), math.cos(om * t + ph)
+            qd[i] = off + amp * s
+            dqd[i] = amp * om * c
+            ddqd[i] = -amp * om * om * s
+    elif ref.kind == REF_QUINTIC:  # rows: time, then the waypoint
+        m = tab.shape[0]
+        j = 0
+        if t <= tab[0, 0]:
+            s = 0.0
+        elif t >= tab[m - 1, 0]:
+            j, s = m - 2, 1.0
+        else:
+            while tab[j + 1, 0] < t:
+                j += 1
+            s = (t - tab[j, 0]) / (tab[j + 1, 0] - tab[j, 0])
+        h = tab[j + 1, 0] - tab[j, 0]
+        p = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+        dp = 30.0 * s * s * (1.0 - 2.0 * s + s * s) / h
+        ddp = (60.0 * s - 180.0 * s * s + 120.0 * s * s * s) / (h * h)
+        for i in range(n):
+            a = tab[j, 1 + i]
+            d = tab[j + 1, 1 + i] - a
+            qd[i] = a + d * p
+            dqd[i] = d * dp
+            ddqd[i] = d * ddp
+    else:
+        ext = ref.external
+        for i in range(n):
+            qd[i] = ext[0, i]
+            dqd[i] = ext[1, i]
+            ddqd[i] = ext[2, i]
+
+
+@njit(cache=True)
+def _evaluate(ref, t, out):
+    reference(ref, t, out[0], out[1], out[2])
+
 
 class Reference:
     """Base of the references: ``ref(t, n)`` returns (q_d, q_d', q_d'') each of shape (n,)."""
 
-    kind: int = K.REF_EXTERNAL
+    kind: int = REF_EXTERNAL
 
     def table(self, n: int) -> np.ndarray:
         """The parameter matrix the kernel reads."""
         return np.zeros((1, n))
 
+    def record(self, n: int, external: np.ndarray | None = None) -> ReferenceRecord:
+        """The kernels' record for n joints; ``external``: the (3, n) buffer a Python reference
+        writes q_d, q_d', q_d'' into (default: a new zeroed one)."""
+        ext = np.zeros((3, n)) if external is None else external
+        return _new_reference(self.kind, c_array(self.table(n)), ext)
+
     def __call__(self, t: float, n: int) -> RefTriple:
-        ix = np.zeros(K.IX_SIZE + 2 * n, dtype=np.int64)
-        tab = np.ascontiguousarray(self.table(n), dtype=float)
-        ix[K.I_N], ix[K.I_REFKIND], ix[K.I_NREF], ix[K.F_REF] = n, self.kind, tab.shape[0], 0
-        out = np.zeros(3 * n)
-        K.reference(tab.ravel(), ix, out, float(t), 0, n, 2 * n)
-        return out[:n].copy(), out[n : 2 * n].copy(), out[2 * n :].copy()
+        out = np.zeros((3, n))
+        _evaluate(self.record(n), float(t), out)
+        return out[0].copy(), out[1].copy(), out[2].copy()
 
     def sample(self, t: np.ndarray, n: int) -> RefTriple:
         """Evaluate at many times: three arrays of shape (len(t), n)."""
@@ -68,7 +145,7 @@ class Sinusoid(Reference):
     frequency: Any = 0.5
     phase: Any = 0.0
     offset: Any = 0.0
-    kind = K.REF_SINE
+    kind = REF_SINE
 
     def __post_init__(self) -> None:
         for name in ("amplitude", "frequency", "phase", "offset"):
@@ -97,7 +174,7 @@ class Quintic(Reference):
 
     times: Any = (0.0, 1.0)
     waypoints: Any = ((0.0,), (0.1,))
-    kind = K.REF_QUINTIC
+    kind = REF_QUINTIC
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "times", as_tuple(self.times))
@@ -127,7 +204,7 @@ class FunctionReference(Reference):
     """
 
     fn: Callable[[float], Any] = field(default=lambda t: (0.0, 0.0, 0.0))
-    kind = K.REF_EXTERNAL
+    kind = REF_EXTERNAL
 
     def __call__(self, t: float, n: int) -> RefTriple:
         try:

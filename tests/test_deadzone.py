@@ -96,11 +96,10 @@ def test_bad_slope() -> None:
 
 def test_inverse_with_an_empty_hump_table_stays_in_bounds() -> None:
     """Issue 9.11: b_r beyond the hump table's range leaves it empty; the inverse returns b_r."""
-    from nlinkbln import _kernels as K
-    from nlinkbln.deadzone import TAU_TABLE_MAX
+    from nlinkbln.deadzone import DZ_PAPER, TAU_TABLE_MAX, dz_inverse, hump_table
 
     br = TAU_TABLE_MAX + 10.0
     empty = np.zeros((0, 3))
-    assert K.hump_table(br, TAU_TABLE_MAX).shape == (0, 3)
-    assert K.dz_inverse(K.DZ_PAPER, br, -4.5, 1.0, 1.0, empty, 5.0) == br
-    assert K.dz_inverse(K.DZ_PAPER, br, -4.5, 1.0, 1.0, empty, -8.0) == pytest.approx(-6.5)
+    assert hump_table(br, TAU_TABLE_MAX).shape == (0, 3)
+    assert dz_inverse(DZ_PAPER, br, -4.5, 1.0, 1.0, empty, 5.0) == br
+    assert dz_inverse(DZ_PAPER, br, -4.5, 1.0, 1.0, empty, -8.0) == pytest.approx(-6.5)

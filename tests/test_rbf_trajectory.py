@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import nlinkbln as nb
-from nlinkbln.controllers.rbf_blf import _factorisation
+from nlinkbln.rbf import _factorisation
 
 
 def test_paper_network() -> None:

@@ -217,18 +217,22 @@ def test_result_file_mode_follows_the_umask(plant: nb.Plant, tmp_path: Path) -> 
 
 
 def test_entry_point_checks_layouts_once() -> None:
-    """Issue 9.12: the raw entry point is only handed C-contiguous float64/int64 arrays."""
-    from nlinkbln import _kernels as K
+    """Issue 9.12: the raw entry point is only handed records and C-contiguous float64/int64 arrays."""
+    from nlinkbln._system import build_system
+    from nlinkbln.controllers.rbf_blf import rbf_stage
     from nlinkbln.simulate import _entry_point
 
-    n = 2
-    w, ix, fp = np.zeros(10), np.zeros(3, dtype=np.int64), np.zeros(4)
-    with pytest.raises(nb.ConfigurationError, match="argument 6 .* non-C layout"):
-        _entry_point(K.rbf_stage, (0, 0.0, 1e-4, w, ix, fp, np.zeros(2 * n)[::2]))
-    with pytest.raises(nb.ConfigurationError, match="argument 4 .* int32"):
-        _entry_point(K.rbf_stage, (0, 0.0, 1e-4, w, ix.astype(np.int32), fp, np.zeros(n)))
-    with pytest.raises(nb.ConfigurationError, match="argument 6 .* list"):
-        _entry_point(K.rbf_stage, (0, 0.0, 1e-4, w, ix, fp, [0.0, 0.0]))
+    plant, ctrl, ref = nb.Experiment.for_robot("paper-2dof", controller="state-feedback").build()
+    system = build_system(plant, ctrl, ref, duration=1.0)
+    sysrec, law = system.record, system.law
+    n = plant.n
+    with pytest.raises(nb.ConfigurationError, match="argument 5 .* non-C layout"):
+        _entry_point(rbf_stage, (0, 0.0, 1e-4, sysrec, law, np.zeros(2 * n)[::2]))
+    with pytest.raises(nb.ConfigurationError, match="argument 5 .* int32"):
+        _entry_point(rbf_stage, (0, 0.0, 1e-4, sysrec, law, np.zeros(n, dtype=np.int32)))
+    with pytest.raises(nb.ConfigurationError, match="argument 5 .* list"):
+        _entry_point(rbf_stage, (0, 0.0, 1e-4, sysrec, law, [0.0, 0.0]))
+    assert _entry_point(rbf_stage, (0, 0.0, 1e-4, sysrec, law, np.zeros(n))) is not None
 
 
 def test_adaptive_agrees_with_fine_rk4(paper_robot: nb.RobotModel) -> None:

@@ -9,12 +9,15 @@ from typing import Any, ClassVar
 import numpy as np
 
 from .._checks import gain_matrix, per_joint
-from .._program import Program
 from .._serial import to_plain
-from ..barrier import LogBarrier, Quadratic
+from ..barriers import Barrier
 from ..exceptions import ConfigurationError
 
-__all__ = ["Controller", "GainWarning"]
+__all__ = ["TERMS", "Controller", "GainWarning"]
+
+#: The Pinocchio terms a controller's stage can ask for: none; the gravity vector G(q) (passed
+#: as R, with C = 0); or R = RNEA(q, q', alpha') = M alpha' + C q' + G and the Coriolis matrix C.
+TERMS = ("none", "gravity", "rnea+coriolis")
 
 
 class GainWarning(UserWarning):
@@ -26,14 +29,28 @@ class Controller:
 
     A controller is a frozen dataclass of its parameters. It owns an internal state z
     (network weights, observer states) as one flat array; the simulator integrates it with
-    the plant. Subclasses set ``mode`` and implement ``state_size``, ``initial_state`` and
-    ``pack`` (which writes their parameters for the compiled kernels).
+    the plant. A controller module is the extension point: it defines the class, the record
+    type of its law and its stage kernels, and the class declares them:
+
+    * ``terms``: the Pinocchio terms its stage needs, one of :data:`TERMS`;
+    * ``kernels``: with ``terms = "none"``, ``(stage,)``, where
+      ``stage(s, t, h, sys, law, ddq_prev) -> flag`` forms the stage's state, fills the slope of z,
+      the torque and the generalized force for ABA; otherwise ``(prepare, finish)``: ``prepare``
+      (same signature; :func:`~nlinkbln.controllers.common.prepare` fits most laws) forms the
+      state and the errors, the loop evaluates the terms at that state, and
+      ``finish(s, t, h, sys, law, R, C) -> flag`` completes the stage;
+    * :meth:`law`: the record ``law`` its kernels read (validates the parameters);
+    * ``state_size``, ``initial_state``, ``state_joints``, ``weight_blocks`` for z.
+
+    The loops of :mod:`nlinkbln.simulate` and :class:`~nlinkbln.runtime.Runtime` are written
+    once against this interface and name no concrete controller.
 
     The unconstrained variant of a controller is the same class with a
     :class:`~nlinkbln.barrier.Quadratic` barrier: see :meth:`unconstrained`.
     """
 
-    mode: ClassVar[int]
+    terms: ClassVar[str]
+    kernels: ClassVar[tuple[Any, ...]]
     label: ClassVar[str]
     #: The sufficient condition on K2 of the stability proof: lambda_min(K2 - c I) > 0.
     k2_margin: ClassVar[float] = 0.0
@@ -53,7 +70,7 @@ class Controller:
         """The same controller with the quadratic V1 = 1/2 e1^T e1 (b kept for reporting)."""
         return dataclasses.replace(self, barrier=self.barrier.as_kind(False))  # type: ignore[type-var]
 
-    def with_barrier(self, barrier: LogBarrier | Quadratic) -> Controller:
+    def with_barrier(self, barrier: Barrier) -> Controller:
         """A copy with another barrier."""
         return dataclasses.replace(self, barrier=barrier)  # type: ignore[type-var]
 
@@ -73,12 +90,22 @@ class Controller:
         """The joint each entry of z belongs to (int array of length ``state_size(n)``)."""
         return np.zeros(self.state_size(n), dtype=int)
 
+    def state_parts(self, n: int) -> dict[str, slice]:
+        """The named parts of z: ``W``, ``W_tau`` (network weights, nodes x n row-major), ``pi``
+        (observer, n x r) and ``tau_f`` (torque filter), those this controller has."""
+        return {}
+
     def weight_blocks(self, n: int) -> list[tuple[str, slice]]:
         """Named slices of z that hold network weights (for the weight-norm plots)."""
         return []
 
-    def pack(self, prog: Program, plant: Any) -> None:
-        """Write this controller's parameters into ``prog`` (once, before the loop)."""
+    def fastest_mode(self) -> tuple[float, str]:
+        """(rate [1/s], what): the fastest mode of the controller's own dynamics, which bounds a
+        stable integration step; (0, "") when it has none to speak of."""
+        return 0.0, ""
+
+    def law(self, plant: Any) -> Any:
+        """The record this controller's kernels read, for the plant's n joints (validates)."""
         raise NotImplementedError
 
     def config(self) -> dict[str, Any]:
@@ -86,19 +113,12 @@ class Controller:
         return to_plain(self)
 
     # helpers for subclasses
-    def _pack_gains(self, prog: Program, n: int, k1: Any, K2: Any, *, e2_gain: Any = None) -> None:
-        from .. import _kernels as K
-
-        if not isinstance(self.barrier, (LogBarrier, Quadratic)):
-            raise ConfigurationError(f"barrier must be LogBarrier or Quadratic, got {self.barrier!r}")
+    def _gains(self, n: int, k1: Any, K2: Any, *, e2_gain: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """k1 (n,) and K2 (n, n), checked, with the warning when K2 breaks the proof's condition."""
+        if not isinstance(self.barrier, Barrier):
+            raise ConfigurationError(f"barrier must be a Barrier (LogBarrier, Quadratic, ...), got {self.barrier!r}")
         k1v = per_joint("k1", k1, n, positive=True)
         K2m = gain_matrix("K2", K2, n)
-        prog.put(K.F_K1, k1v)
-        prog.put(K.F_K2, K2m)
-        prog.put(K.F_B, self.barrier.bound(n))
-        prog.put(K.F_KAPPA, self.barrier.weights(n))
-        prog.ix[K.I_CONSTR] = 1 if self.constrained else 0
-        prog.ix[K.I_MODE] = self.mode
         c = np.ones(n) if e2_gain is None else np.asarray(e2_gain, dtype=float)
         lam_min = float(np.linalg.eigvalsh(K2m - self.k2_margin * np.diag(c)).min())
         if self.k2_margin and lam_min <= 0:
@@ -107,5 +127,6 @@ class Controller:
                 f"so the sufficient condition lambda_min(K2 - {self.k2_margin:g} C) > 0 of the stability proof "
                 "does not hold; raise K2",
                 GainWarning,
-                stacklevel=3,
+                stacklevel=4,
             )
+        return k1v, K2m

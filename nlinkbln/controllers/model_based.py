@@ -1,4 +1,6 @@
-"""The model-based BLF controller, eq. (25), and the PD-plus-gravity baseline."""
+"""The model-based BLF controller, eq. (25), and the PD-plus-gravity baseline: classes, law
+records and stage kernels (both use :func:`~nlinkbln.controllers.common.prepare`, then Pinocchio's
+terms, then their ``finish`` kernel)."""
 
 from __future__ import annotations
 
@@ -6,15 +8,107 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
+from numba import njit
+from numba.experimental import structref
 
-from .. import _kernels as K
 from .._checks import as_tuple, gain_matrix
-from .._program import Program
+from .._integrate import stage_c
+from .._records import F1, F2, INT, Record, RecordProxy, c_array
 from .._serial import register
-from ..barrier import LogBarrier, Quadratic
+from ..barriers import LogBarrier, Quadratic
+from ..barriers.base import BARRIER_T
+from ..deadzone import deadzone_inverse
+from ..disturbance import disturbance_known
+from ..plant import plant_input
 from .base import Controller
+from .common import prepare
 
 __all__ = ["ModelBased", "PDGravity"]
+
+
+@structref.register
+class ModelLawType(Record):
+    """Numba type of the model-based law's record."""
+
+
+@structref.register
+class PDLawType(Record):
+    """Numba type of the PD + gravity law's record."""
+
+
+class LawRecord(RecordProxy):
+    """A controller's law record."""
+
+
+structref.define_boxing(ModelLawType, LawRecord)
+structref.define_boxing(PDLawType, LawRecord)
+MODEL_LAW_T = ModelLawType([("k1", F1), ("K2", F2), ("barrier", BARRIER_T), ("feedforward", INT)])
+PD_LAW_T = PDLawType([("k1", F1), ("kp", F2), ("kd", F2), ("barrier", BARRIER_T)])
+
+
+@njit(cache=True)
+def _new_model_law(k1, K2, barrier, feedforward):
+    r = structref.new(MODEL_LAW_T)
+    r.k1, r.K2, r.barrier, r.feedforward = k1, K2, barrier, feedforward
+    return r
+
+
+@njit(cache=True)
+def _new_pd_law(k1, kp, kd, barrier):
+    r = structref.new(PD_LAW_T)
+    r.k1, r.kp, r.kd, r.barrier = k1, kp, kd, barrier
+    return r
+
+
+@njit(cache=True)
+def model_finish(s, t, h, sys, law, R, C):
+    """Eq. (25) after :func:`~nlinkbln.controllers.common.prepare` (s in 0-6).
+
+    ``R`` = RNEA(q, q', alpha') = M alpha' + C q' + G and ``C`` the Coriolis matrix, so
+    C alpha + G + M alpha' = R - C e2; the plant's viscous damping d q' is part of the known
+    model and is added too. The law knows D and commands tau = D^-1(u) (READING.md).
+    """
+    work, plant = sys.work, sys.plant
+    n = work.u.size
+    dq = work.ys[n : 2 * n]
+    ts = t + stage_c(work, s) * h
+    e2, bar, tau = work.e2, work.bar, work.tau
+    K2 = law.K2
+    dz, dis, damp = plant.deadzone, plant.disturbance, plant.damping
+    sat, eff = plant.saturate, plant.effort
+    for i in range(n):
+        # eq. (25) without Delta tau: the wanted D(tau)
+        acc = R[i] - bar[i]
+        for j in range(n):
+            acc -= (K2[i, j] + C[i, j]) * e2[j]
+        if law.feedforward == 1:
+            acc += disturbance_known(dis, ts, i)  # the noise is never known
+        acc += damp[i] * dq[i]  # the model includes the plant's viscous damping
+        if sat == 1:  # never ask for more than the joint can receive
+            acc = min(max(acc, -eff[i]), eff[i])
+        tau[i] = deadzone_inverse(dz, i, acc)
+    return plant_input(plant, work, ts, t + 0.5 * h, dq, s)
+
+
+@njit(cache=True)
+def pd_finish(s, t, h, sys, law, R, C):
+    """PD + gravity after :func:`~nlinkbln.controllers.common.prepare`: tau = G - Kp e1 - Kd (q' - q_d'),
+    ``R`` = G(q) (``C`` is not used)."""
+    work, plant = sys.work, sys.plant
+    n = work.u.size
+    dq = work.ys[n : 2 * n]
+    ts = t + stage_c(work, s) * h
+    e1, dqd, tau = work.e1, work.dqd, work.tau
+    kp, kd = law.kp, law.kd
+    sat, lo, hi = plant.saturate, plant.cmd_lo, plant.cmd_hi
+    for i in range(n):
+        acc = R[i]
+        for j in range(n):
+            acc -= kp[i, j] * e1[j] + kd[i, j] * (dq[j] - dqd[j])
+        if sat == 1:
+            acc = min(max(acc, lo[i]), hi[i])
+        tau[i] = acc
+    return plant_input(plant, work, ts, t + 0.5 * h, dq, s)
 
 
 @register
@@ -44,16 +138,19 @@ class ModelBased(Controller):
     barrier: Any = field(default_factory=LogBarrier)
     compensate_disturbance: bool = True
 
-    mode: ClassVar[int] = K.MODE_MODEL
+    terms: ClassVar[str] = "rnea+coriolis"
+    kernels: ClassVar[tuple[Any, ...]] = (prepare, model_finish)
     label: ClassVar[str] = "model-based"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "k1", as_tuple(self.k1))
         object.__setattr__(self, "K2", as_tuple(self.K2))
 
-    def pack(self, prog: Program, plant: Any) -> None:  # noqa: D102
-        self._pack_gains(prog, plant.n, self.k1, self.K2)
-        prog.ix[K.I_FFDIS] = 1 if self.compensate_disturbance else 0
+    def law(self, plant: Any) -> LawRecord:  # noqa: D102
+        k1, K2 = self._gains(plant.n, self.k1, self.K2)
+        return _new_model_law(
+            c_array(k1), c_array(K2), self.barrier.record(plant.n), 1 if self.compensate_disturbance else 0
+        )
 
 
 @register
@@ -71,15 +168,20 @@ class PDGravity(Controller):
     kd: Any = 40.0
     barrier: Any = field(default_factory=Quadratic)
 
-    mode: ClassVar[int] = K.MODE_PD
+    terms: ClassVar[str] = "gravity"
+    kernels: ClassVar[tuple[Any, ...]] = (prepare, pd_finish)
     label: ClassVar[str] = "pd"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kp", as_tuple(self.kp))
         object.__setattr__(self, "kd", as_tuple(self.kd))
 
-    def pack(self, prog: Program, plant: Any) -> None:  # noqa: D102
+    def law(self, plant: Any) -> LawRecord:  # noqa: D102
         n = plant.n
-        self._pack_gains(prog, n, np.ones(n), self.kd)  # k1 is unused by PD
-        prog.put(K.F_KP, gain_matrix("kp", self.kp, n))
-        prog.ix[K.I_CONSTR] = 0
+        k1, kd = self._gains(n, np.ones(n), self.kd)  # k1 only forms the reported e2
+        return _new_pd_law(
+            c_array(k1),
+            c_array(gain_matrix("kp", self.kp, n)),
+            c_array(kd),
+            Quadratic(self.barrier.b, self.barrier.weight).record(n),
+        )

@@ -1,28 +1,171 @@
 """Adaptive RBF-network controllers with the barrier: state feedback (28)-(30) and output
-feedback with the high-gain observer (45)-(56)."""
+feedback with the high-gain observer (45)-(56). Their law record and their one stage kernel
+(:func:`rbf_stage`, no Pinocchio terms: the law is model-free)."""
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
+from numba import njit
+from numba.experimental import structref
 
-from .. import _kernels as K
 from .._checks import as_tuple, per_joint, positive_scalar
-from .._program import Program
+from .._integrate import begin_stage, stage_c
+from .._records import F1, F2, FLOAT, INT, Record, RecordProxy, c_array
 from .._serial import register
-from ..barrier import LogBarrier
+from ..barriers import LogBarrier
+from ..barriers.base import BARRIER_T
 from ..exceptions import ConfigurationError
-from ..observer import HighGainObserver
-from ..rbf import RBFNetwork
+from ..observer import OBSERVER_T, HighGainObserver, derivative, estimate
+from ..plant import plant_input
+from ..rbf import NETWORK_T, RBFNetwork, empty_network_record, network
 from .base import Controller
+from .common import errors
 
 __all__ = ["OutputFeedback", "StateFeedback"]
 
 INPUT_MODES = ("per-joint", "global")
 TAU_FEEDBACK = ("filtered", "previous-step")
+
+
+@structref.register
+class RBFLawType(Record):
+    """Numba type of the RBF-BLF law's record."""
+
+
+class RBFLawRecord(RecordProxy):
+    """Gains, barrier, the two networks, the observer and the law's scratch (see :data:`RBF_LAW_T`)."""
+
+
+structref.define_boxing(RBFLawType, RBFLawRecord)
+RBF_LAW_T = RBFLawType(
+    [
+        ("k1", F1),
+        ("K2", F2),
+        ("e2_gain", F1),  # c_i of the -c_i e2_i term (paper: 1)
+        ("barrier", BARRIER_T),
+        ("net", NETWORK_T),  # W: C alpha + G + M alpha', eq. (31)
+        ("net_tau", NETWORK_T),  # W_tau: Delta tau, eq. (32)
+        ("per_joint", INT),  # 1: joint i's networks read joint i's four signals
+        ("output_feedback", INT),  # 1: x2 is the observer's estimate, eq. (50)
+        ("observer", OBSERVER_T),
+        ("obs_at", INT),  # where pi starts in z
+        ("filtered", INT),  # 1: X_tau reads the filtered torque tau_f (a state)
+        ("filt_at", INT),  # where tau_f starts in z
+        ("inv_tf", FLOAT),  # 1 / T_f
+        ("X", F1),  # scratch: the networks' inputs (4n,)
+        ("S", F1),  # scratch: the basis
+        ("F", F1),  # scratch: the basis's per-input factors
+        ("nn", F1),  # scratch: W^T S (n,)
+        ("nn_tau", F1),  # scratch: W_tau^T S (n,)
+    ]
+)
+
+
+@njit(cache=True)
+def _new_rbf_law(k1, K2, e2_gain, barrier, net, net_tau, per_joint, output_feedback, observer, obs_at, filtered,
+                 filt_at, inv_tf, X, S, F, nn, nn_tau):  # fmt: skip
+    r = structref.new(RBF_LAW_T)
+    r.k1, r.K2, r.e2_gain, r.barrier, r.net, r.net_tau = k1, K2, e2_gain, barrier, net, net_tau
+    r.per_joint, r.output_feedback, r.observer, r.obs_at = per_joint, output_feedback, observer, obs_at
+    r.filtered, r.filt_at, r.inv_tf = filtered, filt_at, inv_tf
+    r.X, r.S, r.F, r.nn, r.nn_tau = X, S, F, nn, nn_tau
+    return r
+
+
+@njit(cache=True, inline="always")
+def limit_command(plant, law, tau, z, zd, n):
+    """Clip tau_i to the command range [tau_lo, tau_hi] whose D(tau) the joint can receive, and
+    stop the adaptation of joint i's weights while it is clipped (conditional integration:
+    the gradient term of (29)-(30) is dropped and only the sigma leakage acts)."""
+    lo, hi = plant.cmd_lo, plant.cmd_hi
+    N1, N2 = law.net.nodes, law.net_tau.nodes
+    g1, s1, g2, s2 = law.net.gamma, law.net.sigma, law.net_tau.gamma, law.net_tau.sigma
+    o = N1 * n
+    for i in range(n):
+        ti = tau[i]
+        if ti > hi[i] or ti < lo[i]:
+            tau[i] = hi[i] if ti > hi[i] else lo[i]
+            for k in range(N1):
+                zd[k * n + i] = -g1[i] * s1[i] * z[k * n + i]
+            for k in range(N2):
+                zd[o + k * n + i] = -g2[i] * s2[i] * z[o + k * n + i]
+
+
+@njit(cache=True)
+def rbf_stage(s, t, h, sys, law, ddq_prev):
+    """One stage of plant + state- or output-feedback RBF controller, eq. (28)-(30), (45)-(56).
+
+    ``s`` is the stage (RK4: 0-3, Dormand-Prince: 0-6), or RK4_FINISH for "finish the previous RK4
+    step with ``ddq_prev``, then stage 0 at t". Fills the stage slope (except q'', which
+    Pinocchio's ABA supplies next) and work.u, the generalized force for ABA. Returns a flag.
+    """
+    work, plant = sys.work, sys.plant
+    flag, s = begin_stage(s, h, work, plant, ddq_prev)
+    n = work.u.size
+    ys = work.ys
+    q, dq, z = ys[:n], ys[n : 2 * n], ys[2 * n :]
+    zd = work.k[s, 2 * n :]
+    ts = t + stage_c(work, s) * h
+    obs = law.observer
+    r = obs.order
+    po = law.obs_at
+    x2 = work.x2
+    if law.output_feedback == 1:
+        pi = z[po : po + n * r]
+        for i in range(n):
+            x2[i] = estimate(obs, pi, i)  # eq. (50), saturated (Khalil)
+    else:
+        for i in range(n):
+            x2[i] = dq[i]
+    flag |= errors(work, sys.ref, law, ts, q, x2)
+
+    perjoint = law.per_joint
+    X = law.X
+    al, dal, e2 = work.alpha, work.dalpha, work.e2
+    # X = [x1, x2, alpha, alpha'] and X_tau = [tau, x1, x2, alpha] (eq. 28): per joint, the four
+    # signals of that joint side by side; globally, the four n-blocks one after the other.
+    step, blk = (4, 1) if perjoint == 1 else (1, n)
+    for i in range(n):
+        b0 = step * i
+        X[b0] = q[i]
+        X[b0 + blk] = x2[i]
+        X[b0 + 2 * blk] = al[i]
+        X[b0 + 3 * blk] = dal[i]
+    N1, N2 = law.net.nodes, law.net_tau.nodes
+    o1, o2 = N1 * n, (N1 + N2) * n
+    network(law.net, X, perjoint, e2, z[:o1], zd[:o1], law.S, law.F, law.nn)
+    fo = law.filt_at
+    th = work.tau_hold
+    for i in range(n):
+        # the tau inside X_tau: the filtered torque (a state) or the held previous sample
+        b0 = step * i
+        X[b0] = z[fo + i] if law.filtered == 1 else th[i]
+        X[b0 + blk] = q[i]
+        X[b0 + 2 * blk] = x2[i]
+        X[b0 + 3 * blk] = al[i]
+    network(law.net_tau, X, perjoint, e2, z[o1:o2], zd[o1:o2], law.S, law.F, law.nn_tau)
+
+    tau, bar, nn, nnt = work.tau, work.bar, law.nn, law.nn_tau
+    K2, e2g = law.K2, law.e2_gain
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += K2[i, j] * e2[j]
+        # eq. (28) / (54); the -e2 term weighted per joint (paper: 1)
+        tau[i] = -acc - e2g[i] * e2[i] - bar[i] + nn[i] + nnt[i]
+    if plant.saturate == 1:
+        limit_command(plant, law, tau, z, zd, n)
+    if law.output_feedback == 1:
+        derivative(obs, z[po : po + n * r], q, zd[po : po + n * r])  # Lemma 2, (46)-(47) corrected
+    if law.filtered == 1:
+        inv_tf = law.inv_tf
+        for i in range(n):
+            zd[fo + i] = (tau[i] - z[fo + i]) * inv_tf
+    flag |= plant_input(plant, work, ts, t + 0.5 * h, dq, s)
+    return flag
 
 
 @register
@@ -88,7 +231,8 @@ class StateFeedback(Controller):
     tau_filter_time: float = 5e-3
     e2_gain: Any = 1.0
 
-    mode: ClassVar[int] = K.MODE_RBF
+    terms: ClassVar[str] = "none"
+    kernels: ClassVar[tuple[Any, ...]] = (rbf_stage,)
     label: ClassVar[str] = "state-feedback"
     k2_margin: ClassVar[float] = 1.0  # condition (40)
     output_feedback: ClassVar[bool] = False
@@ -121,6 +265,19 @@ class StateFeedback(Controller):
         N1, N2 = self._nodes()
         return np.concatenate([np.tile(np.arange(n), N1 + N2), np.arange(self._filter_size(n)) % max(n, 1)])
 
+    def state_parts(self, n: int) -> dict[str, slice]:  # noqa: D102
+        N1, N2 = self._nodes()
+        parts = {"W": slice(0, N1 * n)}
+        if N2:
+            parts["W_tau"] = slice(N1 * n, (N1 + N2) * n)
+        if self.output_feedback:
+            parts["pi"] = self.observer_block(n)  # type: ignore[attr-defined]
+        f = self._filter_size(n)
+        if f:
+            size = self.state_size(n)
+            parts["tau_f"] = slice(size - f, size)
+        return parts
+
     def weight_blocks(self, n: int) -> list[tuple[str, slice]]:  # noqa: D102
         N1, N2 = self._nodes()
         blocks = [("W", slice(0, N1 * n))]
@@ -128,69 +285,39 @@ class StateFeedback(Controller):
             blocks.append(("W_tau", slice(N1 * n, (N1 + N2) * n)))
         return blocks
 
-    def pack(self, prog: Program, plant: Any) -> None:  # noqa: D102
-        n = plant.n
+    def law(self, plant: Any) -> RBFLawRecord:  # noqa: D102
+        return self._law(plant.n, None)
+
+    def _law(self, n: int, observer: HighGainObserver | None) -> RBFLawRecord:
         c = per_joint("e2_gain", self.e2_gain, n, positive=True)
-        self._pack_gains(prog, n, self.k1, self.K2, e2_gain=c)
-        prog.put(K.F_E2G, c)
-        if self._filter_size(n):
-            prog.ix[K.I_TAUF] = 1
-            prog.put(K.F_TAUF, [self.tau_filter_time])
+        k1, K2 = self._gains(n, self.k1, self.K2, e2_gain=c)
         d = 4 if self.inputs == "per-joint" else 4 * n
-        prog.ix[K.I_PERJOINT] = 1 if self.inputs == "per-joint" else 0
-        nets = [
-            (
-                self.network,
-                "network",
-                K.I_N1,
-                K.I_D1,
-                K.I_U1,
-                K.F_C1,
-                K.F_ETA1,
-                K.F_SC1,
-                K.F_G1,
-                K.F_SIG1,
-                (K.F_FV1, K.F_FD1, K.F_FI1),
-                self.gamma,
-                self.sigma,
-            ),
-            (
-                self.deadzone_network,
-                "deadzone_network",
-                K.I_N2,
-                K.I_D2,
-                K.I_U2,
-                K.F_C2,
-                K.F_ETA2,
-                K.F_SC2,
-                K.F_G2,
-                K.F_SIG2,
-                (K.F_FV2, K.F_FD2, K.F_FI2),
-                self.gamma_tau,
-                self.sigma_tau,
-            ),
-        ]
-        for net, name, i_n, i_d, i_u, f_c, f_eta, f_sc, f_g, f_sig, f_fac, gamma, sigma in nets:
+        recs = []
+        for net, name, gamma, sigma in (
+            (self.network, "network", self.gamma, self.sigma),
+            (self.deadzone_network, "deadzone_network", self.gamma_tau, self.sigma_tau),
+        ):
             if net is None:
-                prog.ix[i_n] = 0
+                recs.append(empty_network_record(n))
                 continue
             if net.dim != d:
                 raise ConfigurationError(
                     f"{name} has {net.dim} inputs but inputs={self.inputs!r} with {n} joints needs {d}; "
                     f"build it with RBFNetwork.paper(dim={d}) or similar"
                 )
-            c, eta2, sc = net.arrays()
-            prog.ix[i_n], prog.ix[i_d] = net.nodes, d
-            prog.put(f_c, c)
-            prog.put(f_eta, 1.0 / eta2)
-            prog.put(f_sc, 1.0 / sc)
-            factors = _factorisation(c, eta2)
-            if factors is not None:
-                prog.ix[i_u] = factors[0].size
-                for slot, values in zip(f_fac, factors, strict=True):
-                    prog.put(slot, values)
-            prog.put(f_g, per_joint(f"{name} gamma", gamma, n, positive=True))
-            prog.put(f_sig, per_joint(f"{name} sigma", sigma, n, nonneg=True))
+            recs.append(net.record(n, gamma, sigma, name=name))
+        nets = [x for x in (self.network, self.deadzone_network) if x is not None]
+        size_S = max(x.nodes for x in nets)
+        size_F = max(sum(len(np.unique(np.asarray(x.centres)[:, j])) for j in range(x.dim)) for x in nets)
+        N1, N2 = self._nodes()
+        obs = observer if observer is not None else HighGainObserver()
+        filtered = self._filter_size(n) > 0
+        return _new_rbf_law(
+            c_array(k1), c_array(K2), c_array(c), self.barrier.record(n), recs[0], recs[1],
+            1 if self.inputs == "per-joint" else 0, 0 if observer is None else 1, obs.record(n),
+            (N1 + N2) * n, 1 if filtered else 0, self.state_size(n) - n if filtered else 0,
+            1.0 / self.tau_filter_time, np.zeros(4 * n), np.zeros(size_S), np.zeros(size_F), np.zeros(n), np.zeros(n),
+        )  # fmt: skip
 
 
 @register
@@ -237,40 +364,8 @@ class OutputFeedback(StateFeedback):
         z[self.observer_block(n)] = pi0.ravel()
         return z
 
-    def pack(self, prog: Program, plant: Any) -> None:  # noqa: D102
-        super().pack(prog, plant)
-        prog.ix[K.I_OUTFB] = 1
-        prog.ix[K.I_OBSR] = self.observer.order
-        prog.put(K.F_EPS, [self.observer.eps])
-        prog.put(K.F_LAM, np.asarray(self.observer.lam, dtype=float))
-        vb = self.observer.velocity_bound
-        prog.put(
-            K.F_VMAX, np.full(plant.n, np.inf) if vb is None else per_joint("observer velocity_bound", vb, plant.n)
-        )
+    def fastest_mode(self) -> tuple[float, str]:  # noqa: D102
+        return float(np.max(np.abs(self.observer.poles()))), f"the observer (eps = {self.observer.eps:g})"
 
-
-def _factorisation(c: np.ndarray, eta2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Per-input factors of a basis whose nodes share one width, when that saves exponentials.
-
-    Returns (values, input index of each value, node x input index into the values), or None
-    when the widths differ or the distinct centre coordinates are not fewer than the nodes.
-    For a full grid in product order the last item is ``[-1, count per input]`` instead.
-    """
-    if not np.all(eta2 == eta2[0]):
-        return None
-    values: list[float] = []
-    dims: list[int] = []
-    idx = np.empty(c.shape, dtype=float)
-    for j in range(c.shape[1]):
-        uniq, inv = np.unique(c[:, j], return_inverse=True)
-        idx[:, j] = len(values) + inv
-        values.extend(uniq.tolist())
-        dims.extend([j] * len(uniq))
-    if len(values) >= c.shape[0]:
-        return None
-    counts = [int(np.sum(np.asarray(dims) == j)) for j in range(c.shape[1])]
-    axes = [np.unique(c[:, j]) for j in range(c.shape[1])]
-    if np.array_equal(c, np.array(list(itertools.product(*axes)))):
-        # a full grid in product order: the kernel builds S by outer products ([-1, counts])
-        return np.array(values), np.array(dims, dtype=float), np.array([-1.0, *counts])
-    return np.array(values), np.array(dims, dtype=float), idx
+    def law(self, plant: Any) -> RBFLawRecord:  # noqa: D102
+        return self._law(plant.n, self.observer)

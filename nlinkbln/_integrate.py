@@ -1,0 +1,265 @@
+"""The integrators' compiled bookkeeping: the workspace record and the RK4 / Dormand-Prince steps.
+
+The state is y = [q, q', z]. A step evaluates stages: stage s forms its state y_s from y0 and the
+slopes k_0..k_(s-1) (:func:`stage_state`), the controller's kernel fills the slope k_s (all of it
+but q'', which Pinocchio's ABA supplies next) and the generalized force u for ABA. RK4 completes
+with :func:`rk4_finish`; Dormand-Prince with :func:`dp_error` and :func:`dp_accept`.
+
+The workspace (:class:`WorkRecord`) also holds the stage's named outputs (``tau``, ``dtau``,
+``e1``, ``e2``, ``qd``, ``dqd``, ``x2``, ``fdis``, ``bar``: rows of ``out``, in the order of
+:data:`OUTPUTS`) and ``rec``, their copy at the accepted state that a record keeps.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from numba.experimental import structref
+
+from ._records import F1, F2, INT, Record, RecordProxy
+
+__all__ = ["OUTPUTS", "Workspace"]
+
+#: The named stage outputs, in the row order of ``out`` and ``rec``.
+OUTPUTS = ("tau", "dtau", "e1", "e2", "qd", "dqd", "x2", "fdis", "bar")
+
+#: integrators (WorkRecord.integrator)
+INTEG_RK4, INTEG_DOPRI5 = 0, 1
+RK_A = (0.0, 0.5, 0.5, 1.0)
+#: The stage code "complete the previous RK4 step, then stage 0" (saves a call per step).
+RK4_FINISH = 7
+#: Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, Table 5.2): nodes c, the
+#: lower triangle of A row by row (row s has s entries, from offset s (s - 1) / 2), and
+#: E = b - b_hat, the error estimate's weights. Row 6 of A is b, so stage 6 is evaluated at
+#: the step's new state (first same as last: it is the next step's stage 0).
+DP_C = (0.0, 0.2, 0.3, 0.8, 8.0 / 9.0, 1.0, 1.0)
+DP_A = (
+    0.2,
+    3.0 / 40.0, 9.0 / 40.0,
+    44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0,
+    19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0,
+    9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0,
+    35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0,
+)  # fmt: skip
+DP_E = (
+    71.0 / 57600.0, 0.0, -71.0 / 16695.0, 71.0 / 1920.0, -17253.0 / 339200.0, 22.0 / 525.0, -1.0 / 40.0,
+)  # fmt: skip
+
+# status flags returned by the kernels
+OK, OUTSIDE_BARRIER, NONFINITE = 0, 1, 2
+#: |q| or |q'| beyond these counts as divergence (before floating-point overflow).
+DIVERGENCE_Q = 1e4
+DIVERGENCE_DQ = 1e6
+
+
+@structref.register
+class WorkType(Record):
+    """Numba type of :class:`WorkRecord`."""
+
+
+class WorkRecord(RecordProxy):
+    """The integrator's state, slopes and the stage's outputs (see the module docstring)."""
+
+
+structref.define_boxing(WorkType, WorkRecord)
+WORK_T = WorkType(
+    [
+        ("integrator", INT),
+        ("y0", F1),  # the accepted state [q, q', z]
+        ("ys", F1),  # the stage's state
+        ("k", F2),  # slopes (7, ny): 4 used by RK4, 7 by Dormand-Prince
+        ("qp", F1),  # the stage's Pinocchio configuration (nq,)
+        ("u", F1),  # the generalized force for ABA
+        ("tau_hold", F1),  # the torque at the start of the step (X_tau's "previous-step")
+        ("out", F2),  # (len(OUTPUTS), n): the stage's outputs
+        ("rec", F2),  # their copy at the accepted state
+        ("tau", F1), ("dtau", F1), ("e1", F1), ("e2", F1), ("qd", F1), ("dqd", F1),
+        ("x2", F1), ("fdis", F1), ("bar", F1),  # rows of out
+        ("ddqd", F1), ("alpha", F1), ("dalpha", F1),  # q_d'', alpha (17), alpha'
+    ]
+)  # fmt: skip
+
+
+@njit(cache=True)
+def _new_work(integrator, y0, ys, k, qp, u, tau_hold, out, rec, ddqd, alpha, dalpha):
+    r = structref.new(WORK_T)
+    r.integrator, r.y0, r.ys, r.k, r.qp, r.u, r.tau_hold = integrator, y0, ys, k, qp, u, tau_hold
+    r.out, r.rec = out, rec
+    r.tau, r.dtau, r.e1, r.e2, r.qd = out[0], out[1], out[2], out[3], out[4]
+    r.dqd, r.x2, r.fdis, r.bar = out[5], out[6], out[7], out[8]
+    r.ddqd, r.alpha, r.dalpha = ddqd, alpha, dalpha
+    return r
+
+
+class Workspace:
+    """The workspace's numpy arrays (shared with its record) for n joints, nq coordinates, nz states."""
+
+    def __init__(self, n: int, nq: int, nz: int, integrator: int = INTEG_RK4) -> None:
+        ny = 2 * n + nz
+        self.n, self.nz, self.ny = n, nz, ny
+        self.y0, self.ys, self.k = np.zeros(ny), np.zeros(ny), np.zeros((7, ny))
+        self.qp, self.u, self.tau_hold = np.zeros(nq), np.zeros(n), np.zeros(n)
+        self.out, self.rec = np.zeros((len(OUTPUTS), n)), np.zeros((len(OUTPUTS), n))
+        self.ddqd, self.alpha, self.dalpha = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.record = _new_work(
+            integrator, self.y0, self.ys, self.k, self.qp, self.u, self.tau_hold, self.out, self.rec,
+            self.ddqd, self.alpha, self.dalpha,
+        )  # fmt: skip
+
+    def set_integrator(self, integrator: int) -> None:
+        """Switch the stage tableau (RK4 or Dormand-Prince)."""
+        _set_integrator(self.record, integrator)
+
+    def row(self, name: str, *, recorded: bool = True) -> np.ndarray:
+        """A named output (a view): at the accepted state (``recorded``) or at the last stage."""
+        return (self.rec if recorded else self.out)[OUTPUTS.index(name)]
+
+    def z(self) -> np.ndarray:
+        """The controller's state in y0 (a view)."""
+        return self.y0[2 * self.n :]
+
+    def zdot(self) -> np.ndarray:
+        """The controller's state slope at stage 0 (a view)."""
+        return self.k[0, 2 * self.n :]
+
+
+@njit(cache=True)
+def _set_integrator(work, integrator):
+    work.integrator = integrator
+
+
+@njit(cache=True, inline="always")
+def stage_c(work, s):
+    """The node c_s of stage s: the stage's time is t + c_s h."""
+    if work.integrator == INTEG_DOPRI5:
+        return DP_C[s]
+    return RK_A[s]
+
+
+@njit(cache=True, inline="always")
+def stage_state(s, h, work, plant, ddq_prev):
+    """Store the previous stage's q'' and form stage s's state and Pinocchio configuration.
+
+    RK4 (stages 0-3): y_s = y0 + c_s h k_(s-1). Dormand-Prince (stages 0-6):
+    y_s = y0 + h sum_m a_sm k_m.
+    """
+    y0, ys, k, qp = work.y0, work.ys, work.k, work.qp
+    n = work.u.size
+    ny = y0.size
+    if s == 0:
+        for j in range(ny):
+            ys[j] = y0[j]
+    else:
+        for i in range(n):
+            k[s - 1, n + i] = ddq_prev[i]
+        if work.integrator == INTEG_DOPRI5:
+            o = s * (s - 1) // 2
+            for j in range(ny):
+                acc = 0.0
+                for m in range(s):
+                    acc += DP_A[o + m] * k[m, j]
+                ys[j] = y0[j] + h * acc
+        else:
+            a = RK_A[s] * h
+            for j in range(ny):
+                ys[j] = y0[j] + a * k[s - 1, j]
+    idx, cont = plant.idx_q, plant.continuous
+    for i in range(n):
+        iq = idx[i]
+        if cont[i] == 1:
+            qp[iq] = math.cos(ys[i])
+            qp[iq + 1] = math.sin(ys[i])
+        else:
+            qp[iq] = ys[i]
+    for i in range(n):  # q' is the first slope block
+        k[s, i] = ys[n + i]
+
+
+@njit(cache=True, inline="always")
+def _check(y0, n):
+    bad = False
+    for j in range(y0.size):
+        if not math.isfinite(y0[j]):
+            bad = True
+    for i in range(n):
+        if not (abs(y0[i]) < DIVERGENCE_Q and abs(y0[n + i]) < DIVERGENCE_DQ):
+            bad = True
+    return NONFINITE if bad else OK
+
+
+@njit(cache=True, inline="always")
+def rk4_finish(h, work, ddq_last):
+    """Complete the step: y0 += h/6 (k1 + 2 k2 + 2 k3 + k4); hold the stage-0 torque."""
+    y0, k = work.y0, work.k
+    n = work.u.size
+    for i in range(n):
+        k[3, n + i] = ddq_last[i]
+    h6 = h / 6.0
+    for j in range(y0.size):
+        y0[j] = y0[j] + h6 * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
+    th, tau = work.tau_hold, work.rec[0]
+    for i in range(n):
+        th[i] = tau[i]
+    return _check(y0, n)
+
+
+@njit(cache=True, inline="always")
+def begin_stage(s, h, work, plant, ddq_prev):
+    """Finish the previous RK4 step first when s == RK4_FINISH, then form stage s's state.
+
+    Returns (flag, s), s being 0 after a finish.
+    """
+    flag = OK
+    if s == RK4_FINISH:
+        flag = rk4_finish(h, work, ddq_prev)
+        s = 0
+    stage_state(s, h, work, plant, ddq_prev)
+    return flag, s
+
+
+@njit(cache=True)
+def dp_error(h, work, ddq_last, rtol, atol):
+    """Store stage 6's q'' and return (err, j): the Dormand-Prince error estimate's max norm.
+
+    err = max_j |h sum_m E_m k_mj| / (atol + rtol max(|y0_j|, |y5_j|)), where y5 is the
+    candidate new state (stage 6's), and j is the component that attains it. err <= 1
+    accepts the step.
+    """
+    y0, ys, k = work.y0, work.ys, work.k
+    n = work.u.size
+    for i in range(n):
+        k[6, n + i] = ddq_last[i]
+    err = 0.0
+    jmax = 0
+    for j in range(y0.size):
+        acc = 0.0
+        for m in range(7):
+            acc += DP_E[m] * k[m, j]
+        sc = atol + rtol * max(abs(y0[j]), abs(ys[j]))
+        e = abs(h * acc) / sc
+        if not (e <= err):  # NaN counts as the largest
+            err = e
+            jmax = j
+            if not math.isfinite(e):
+                return math.inf, j
+    return err, jmax
+
+
+@njit(cache=True)
+def dp_accept(work):
+    """Take the step: y0 = y5 (stage 6's state), k0 = k6 (first same as last), hold the torque
+    of the step's start, and keep stage 6's outputs as the record of the new state."""
+    y0, ys, k = work.y0, work.ys, work.k
+    n = work.u.size
+    for j in range(y0.size):
+        y0[j] = ys[j]
+        k[0, j] = k[6, j]
+    th, rec, out = work.tau_hold, work.rec, work.out
+    for i in range(n):
+        th[i] = rec[0, i]
+    for a in range(out.shape[0]):
+        for i in range(n):
+            rec[a, i] = out[a, i]
+    return _check(y0, n)

@@ -1,0 +1,13 @@
+"""Barrier functions V1 on the tracking error e1: the log barrier of eq. (15) and the quadratic.
+
+The controllers use only the term dV1/de1, which enters eq. (25), (28) and (54); the
+unconstrained controllers of Figs. 11-14 are the same controllers with :class:`Quadratic`.
+Each barrier is one module of this package (class and kernels); :data:`BARRIERS` maps the
+names ``--barrier`` and TOML accept to the classes.
+"""
+
+from .base import BARRIERS, Barrier
+from .log import LogBarrier
+from .quadratic import Quadratic
+
+__all__ = ["BARRIERS", "Barrier", "LogBarrier", "Quadratic"]

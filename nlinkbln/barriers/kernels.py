@@ -1,0 +1,49 @@
+"""The barriers' kernels, dispatched on the record's kind (a new barrier adds its branch here)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from . import log, quadratic
+
+
+@njit(cache=True, inline="always")
+def barrier_term(bar, i, e1):
+    """(dV1/de1_i, inside) of joint i: the term the laws (25), (28), (54) subtract."""
+    k = bar.kind
+    if k == log.KIND:
+        return log.term(e1, bar.b[i], bar.weight[i])
+    return quadratic.term(e1, bar.b[i], bar.weight[i])
+
+
+@njit(cache=True, inline="always")
+def barrier_value(bar, i, e1):
+    """V1's share of joint i."""
+    k = bar.kind
+    if k == log.KIND:
+        return log.value(e1, bar.b[i], bar.weight[i])
+    return quadratic.value(e1, bar.b[i], bar.weight[i])
+
+
+@njit(cache=True)
+def apply_term(bar, e):
+    """The term on an (m, n) array and whether every entry is inside."""
+    out = np.empty_like(e)
+    inside = True
+    for a in range(e.shape[0]):
+        for i in range(e.shape[1]):
+            v, ok = barrier_term(bar, i, e[a, i])
+            out[a, i] = v
+            inside = inside and ok
+    return out, inside
+
+
+@njit(cache=True)
+def apply_value(bar, e):
+    """V1 of each row of an (m, n) array."""
+    out = np.zeros(e.shape[0])
+    for a in range(e.shape[0]):
+        for i in range(e.shape[1]):
+            out[a] += barrier_value(bar, i, e[a, i])
+    return out

@@ -1,0 +1,53 @@
+"""Kernel pieces every controller's stage shares: the errors of eq. (12)-(17) and the barrier term."""
+
+from __future__ import annotations
+
+from numba import njit
+
+from .._integrate import OK, OUTSIDE_BARRIER, begin_stage, stage_c
+from ..barriers.kernels import barrier_term
+from ..trajectory import reference
+
+__all__ = ["errors", "prepare"]
+
+
+@njit(cache=True, inline="always")
+def errors(work, ref, law, t, q, x2):
+    """q_d, q_d', q_d'' at t, then e1 (12), alpha (17), alpha' (READING.md), e2 (13) and the
+    barrier term dV1/de1 into the workspace's rows, from q and the velocity x2 the law uses
+    (``law.k1``, ``law.barrier``). Returns OUTSIDE_BARRIER if a joint is outside its domain."""
+    qd, dqd, ddqd = work.qd, work.dqd, work.ddqd
+    reference(ref, t, qd, dqd, ddqd)
+    e1r, e2r, alr, dalr, bar = work.e1, work.e2, work.alpha, work.dalpha, work.bar
+    k1 = law.k1
+    barrier = law.barrier
+    flag = OK
+    for i in range(q.size):
+        e1 = q[i] - qd[i]
+        al = -(k1[i] * e1 - dqd[i])
+        e1r[i] = e1
+        alr[i] = al
+        dalr[i] = -k1[i] * (x2[i] - dqd[i]) + ddqd[i]
+        e2r[i] = x2[i] - al
+        v, inside = barrier_term(barrier, i, e1)
+        if not inside:
+            flag = OUTSIDE_BARRIER
+        bar[i] = v
+    return flag
+
+
+@njit(cache=True)
+def prepare(s, t, h, sys, law, ddq_prev):
+    """Stage state, errors and alpha' before Pinocchio's model terms (controllers that need them).
+
+    ``s`` is the stage (RK4: 0-3, Dormand-Prince: 0-6), or RK4_FINISH for "finish the previous
+    RK4 step with ``ddq_prev``, then stage 0 at t". Returns a flag.
+    """
+    work = sys.work
+    flag, s = begin_stage(s, h, work, sys.plant, ddq_prev)
+    n = work.u.size
+    ys, x2 = work.ys, work.x2
+    for i in range(n):
+        x2[i] = ys[n + i]
+    flag |= errors(work, sys.ref, law, t + stage_c(work, s) * h, ys[:n], ys[n : 2 * n])
+    return flag
