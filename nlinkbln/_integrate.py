@@ -18,12 +18,13 @@ import numpy as np
 from numba import njit
 from numba.experimental import structref
 
-from ._records import F1, F2, INT, Record, RecordProxy
+from ._records import FP, INT, Record, RecordProxy, address, keep
 
 __all__ = ["OUTPUTS", "Workspace"]
 
 #: The named stage outputs, in the row order of ``out`` and ``rec``.
 OUTPUTS = ("tau", "dtau", "e1", "e2", "qd", "dqd", "x2", "fdis", "bar")
+N_OUT = len(OUTPUTS)
 
 #: integrators (WorkRecord.integrator)
 INTEG_RK4, INTEG_DOPRI5 = 0, 1
@@ -67,17 +68,19 @@ structref.define_boxing(WorkType, WorkRecord)
 WORK_T = WorkType(
     [
         ("integrator", INT),
-        ("y0", F1),  # the accepted state [q, q', z]
-        ("ys", F1),  # the stage's state
-        ("k", F2),  # slopes (7, ny): 4 used by RK4, 7 by Dormand-Prince
-        ("qp", F1),  # the stage's Pinocchio configuration (nq,)
-        ("u", F1),  # the generalized force for ABA
-        ("tau_hold", F1),  # the torque at the start of the step (X_tau's "previous-step")
-        ("out", F2),  # (len(OUTPUTS), n): the stage's outputs
-        ("rec", F2),  # their copy at the accepted state
-        ("tau", F1), ("dtau", F1), ("e1", F1), ("e2", F1), ("qd", F1), ("dqd", F1),
-        ("x2", F1), ("fdis", F1), ("bar", F1),  # rows of out
-        ("ddqd", F1), ("alpha", F1), ("dalpha", F1),  # q_d'', alpha (17), alpha'
+        ("n", INT),
+        ("ny", INT),  # 2 n + nz
+        ("y0", FP),  # the accepted state [q, q', z]
+        ("ys", FP),  # the stage's state
+        ("k", FP),  # slopes (7, ny): 4 used by RK4, 7 by Dormand-Prince; slope s at s ny
+        ("qp", FP),  # the stage's Pinocchio configuration (nq,)
+        ("u", FP),  # the generalized force for ABA
+        ("tau_hold", FP),  # the torque at the start of the step (X_tau's "previous-step")
+        ("out", FP),  # (len(OUTPUTS), n): the stage's outputs
+        ("rec", FP),  # their copy at the accepted state
+        ("tau", FP), ("dtau", FP), ("e1", FP), ("e2", FP), ("qd", FP), ("dqd", FP),
+        ("x2", FP), ("fdis", FP), ("bar", FP),  # rows of out
+        ("ddqd", FP), ("alpha", FP), ("dalpha", FP),  # q_d'', alpha (17), alpha'
     ]
 )  # fmt: skip
 
@@ -85,11 +88,18 @@ WORK_T = WorkType(
 @njit(cache=True)
 def _new_work(integrator, y0, ys, k, qp, u, tau_hold, out, rec, ddqd, alpha, dalpha):
     r = structref.new(WORK_T)
-    r.integrator, r.y0, r.ys, r.k, r.qp, r.u, r.tau_hold = integrator, y0, ys, k, qp, u, tau_hold
-    r.out, r.rec = out, rec
-    r.tau, r.dtau, r.e1, r.e2, r.qd = out[0], out[1], out[2], out[3], out[4]
-    r.dqd, r.x2, r.fdis, r.bar = out[5], out[6], out[7], out[8]
-    r.ddqd, r.alpha, r.dalpha = ddqd, alpha, dalpha
+    r.integrator, r.n, r.ny = integrator, u.size, y0.size
+    r.y0, r.ys, r.k, r.qp = address(y0), address(ys), address(k), address(qp)
+    r.u, r.tau_hold, r.out, r.rec = address(u), address(tau_hold), address(out), address(rec)
+    r.tau, r.dtau, r.e1, r.e2, r.qd = (
+        address(out[0]),
+        address(out[1]),
+        address(out[2]),
+        address(out[3]),
+        address(out[4]),
+    )
+    r.dqd, r.x2, r.fdis, r.bar = address(out[5]), address(out[6]), address(out[7]), address(out[8])
+    r.ddqd, r.alpha, r.dalpha = address(ddqd), address(alpha), address(dalpha)
     return r
 
 
@@ -103,10 +113,9 @@ class Workspace:
         self.qp, self.u, self.tau_hold = np.zeros(nq), np.zeros(n), np.zeros(n)
         self.out, self.rec = np.zeros((len(OUTPUTS), n)), np.zeros((len(OUTPUTS), n))
         self.ddqd, self.alpha, self.dalpha = np.zeros(n), np.zeros(n), np.zeros(n)
-        self.record = _new_work(
-            integrator, self.y0, self.ys, self.k, self.qp, self.u, self.tau_hold, self.out, self.rec,
-            self.ddqd, self.alpha, self.dalpha,
-        )  # fmt: skip
+        arrays = (self.y0, self.ys, self.k, self.qp, self.u, self.tau_hold, self.out, self.rec)
+        arrays += (self.ddqd, self.alpha, self.dalpha)
+        self.record = keep(_new_work(integrator, *arrays), arrays)
 
     def set_integrator(self, integrator: int) -> None:
         """Switch the stage tableau (RK4 or Dormand-Prince)."""
@@ -146,25 +155,25 @@ def stage_state(s, h, work, plant, ddq_prev):
     y_s = y0 + h sum_m a_sm k_m.
     """
     y0, ys, k, qp = work.y0, work.ys, work.k, work.qp
-    n = work.u.size
-    ny = y0.size
+    n, ny = work.n, work.ny
     if s == 0:
         for j in range(ny):
             ys[j] = y0[j]
     else:
+        kp = (s - 1) * ny
         for i in range(n):
-            k[s - 1, n + i] = ddq_prev[i]
+            k[kp + n + i] = ddq_prev[i]
         if work.integrator == INTEG_DOPRI5:
             o = s * (s - 1) // 2
             for j in range(ny):
                 acc = 0.0
                 for m in range(s):
-                    acc += DP_A[o + m] * k[m, j]
+                    acc += DP_A[o + m] * k[m * ny + j]
                 ys[j] = y0[j] + h * acc
         else:
             a = RK_A[s] * h
             for j in range(ny):
-                ys[j] = y0[j] + a * k[s - 1, j]
+                ys[j] = y0[j] + a * k[kp + j]
     idx, cont = plant.idx_q, plant.continuous
     for i in range(n):
         iq = idx[i]
@@ -173,14 +182,15 @@ def stage_state(s, h, work, plant, ddq_prev):
             qp[iq + 1] = math.sin(ys[i])
         else:
             qp[iq] = ys[i]
+    ks = s * ny
     for i in range(n):  # q' is the first slope block
-        k[s, i] = ys[n + i]
+        k[ks + i] = ys[n + i]
 
 
 @njit(cache=True, inline="always")
-def _check(y0, n):
+def _check(y0, ny, n):
     bad = False
-    for j in range(y0.size):
+    for j in range(ny):
         if not math.isfinite(y0[j]):
             bad = True
     for i in range(n):
@@ -193,16 +203,16 @@ def _check(y0, n):
 def rk4_finish(h, work, ddq_last):
     """Complete the step: y0 += h/6 (k1 + 2 k2 + 2 k3 + k4); hold the stage-0 torque."""
     y0, k = work.y0, work.k
-    n = work.u.size
+    n, ny = work.n, work.ny
     for i in range(n):
-        k[3, n + i] = ddq_last[i]
+        k[3 * ny + n + i] = ddq_last[i]
     h6 = h / 6.0
-    for j in range(y0.size):
-        y0[j] = y0[j] + h6 * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
-    th, tau = work.tau_hold, work.rec[0]
+    for j in range(ny):
+        y0[j] = y0[j] + h6 * (k[j] + 2.0 * k[ny + j] + 2.0 * k[2 * ny + j] + k[3 * ny + j])
+    th, tau = work.tau_hold, work.rec  # rec's first row is tau
     for i in range(n):
         th[i] = tau[i]
-    return _check(y0, n)
+    return _check(y0, ny, n)
 
 
 @njit(cache=True, inline="always")
@@ -228,15 +238,15 @@ def dp_error(h, work, ddq_last, rtol, atol):
     accepts the step.
     """
     y0, ys, k = work.y0, work.ys, work.k
-    n = work.u.size
+    n, ny = work.n, work.ny
     for i in range(n):
-        k[6, n + i] = ddq_last[i]
+        k[6 * ny + n + i] = ddq_last[i]
     err = 0.0
     jmax = 0
-    for j in range(y0.size):
+    for j in range(ny):
         acc = 0.0
         for m in range(7):
-            acc += DP_E[m] * k[m, j]
+            acc += DP_E[m] * k[m * ny + j]
         sc = atol + rtol * max(abs(y0[j]), abs(ys[j]))
         e = abs(h * acc) / sc
         if not (e <= err):  # NaN counts as the largest
@@ -252,14 +262,13 @@ def dp_accept(work):
     """Take the step: y0 = y5 (stage 6's state), k0 = k6 (first same as last), hold the torque
     of the step's start, and keep stage 6's outputs as the record of the new state."""
     y0, ys, k = work.y0, work.ys, work.k
-    n = work.u.size
-    for j in range(y0.size):
+    n, ny = work.n, work.ny
+    for j in range(ny):
         y0[j] = ys[j]
-        k[0, j] = k[6, j]
+        k[j] = k[6 * ny + j]
     th, rec, out = work.tau_hold, work.rec, work.out
     for i in range(n):
-        th[i] = rec[0, i]
-    for a in range(out.shape[0]):
-        for i in range(n):
-            rec[a, i] = out[a, i]
-    return _check(y0, n)
+        th[i] = rec[i]
+    for j in range(N_OUT * n):
+        rec[j] = out[j]
+    return _check(y0, ny, n)

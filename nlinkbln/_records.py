@@ -20,8 +20,12 @@ from typing import Any
 import numpy as np
 from numba import types
 from numba.experimental import structref
+from numba.extending import intrinsic
 
-__all__ = ["F1", "F2", "F3", "FLOAT", "I1", "I2", "INT", "Record", "RecordProxy", "c_array", "c_int_array"]
+__all__ = [
+    "F1", "F2", "F3", "FLOAT", "FP", "I1", "I2", "INT", "IP", "Record", "RecordProxy",
+    "address", "c_array", "c_int_array", "keep", "shift",
+]  # fmt: skip
 
 F1 = types.float64[::1]
 F2 = types.float64[:, ::1]
@@ -51,3 +55,49 @@ def c_array(values: Any) -> np.ndarray:
 def c_int_array(values: Any) -> np.ndarray:
     """``values`` as a C-contiguous int64 array (a copy only when needed)."""
     return np.ascontiguousarray(np.asarray(values, dtype=np.int64))
+
+
+# ---- pointer fields ----------------------------------------------------------------------
+# A record's arrays are stored as raw data pointers (FP, IP), not as numba arrays: reading an
+# array field costs numba two calls to its reference-counting runtime (NRT_incref/decref) per
+# variable, which made a stage of the paper arm's RBF law 0.7 us (60 %) slower than flat arrays;
+# a pointer field costs one load. The numpy arrays stay alive because the Python handle keeps
+# them (:func:`keep`); kernels index pointers as flat C-order arrays (``K2[i * n + j]``).
+
+FP = types.CPointer(types.float64)
+IP = types.CPointer(types.int64)
+
+
+@intrinsic
+def address(typingctx: Any, arr: Any) -> Any:
+    """The data pointer of a C-contiguous array (a CPointer of its dtype), for a record's field."""
+    if not isinstance(arr, types.Array):
+        return None
+    sig = types.CPointer(arr.dtype)(arr)
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        return context.make_array(sig.args[0])(context, builder, args[0]).data
+
+    return sig, codegen
+
+
+@intrinsic
+def shift(typingctx: Any, ptr: Any, k: Any) -> Any:
+    """ptr + k (elements): the pointer to entry k."""
+    if not isinstance(ptr, types.CPointer) or not isinstance(k, types.Integer):
+        return None
+    sig = ptr(ptr, k)
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        return builder.gep(args[0], [args[1]])
+
+    return sig, codegen
+
+
+def keep(proxy: RecordProxy, *owners: Any) -> RecordProxy:
+    """Attach what a record's pointer fields point into (arrays, nested records) to its handle.
+
+    A record must not outlive its handle: every kernel call passes the handle, so the arrays live.
+    """
+    proxy._keep = owners  # type: ignore[attr-defined]
+    return proxy

@@ -13,7 +13,7 @@ from numba import njit
 from numba.experimental import structref
 
 from ._integrate import INTEG_RK4, WORK_T, Workspace
-from ._records import Record, RecordProxy
+from ._records import Record, RecordProxy, keep
 from .plant import PLANT_T
 from .trajectory import REFERENCE_T
 
@@ -59,7 +59,8 @@ class System:
         self.external = np.zeros((3, n))
         ref = reference.record(n, self.external)
         self.law = controller.law(plant)
-        self.record = _new_system(plant.record(duration), ref, self.work.record)
+        prec = plant.record(duration)
+        self.record = keep(_new_system(prec, ref, self.work.record), prec, ref, self.work.record)
 
 
 def build_system(

@@ -18,7 +18,7 @@ from numba import njit
 from numba.experimental import structref
 
 from ._checks import as_tuple, per_joint
-from ._records import F1, F3, INT, Record, RecordProxy, c_array
+from ._records import FP, INT, Record, RecordProxy, address, c_array, keep, shift
 from ._serial import register
 from .exceptions import ConfigurationError
 
@@ -42,13 +42,16 @@ class DeadzoneRecord(RecordProxy):
 
 
 structref.define_boxing(DeadzoneType, DeadzoneRecord)
-DEADZONE_T = DeadzoneType([("kind", INT), ("b_r", F1), ("b_l", F1), ("m_r", F1), ("m_l", F1), ("humps", F3)])
+DEADZONE_T = DeadzoneType(
+    [("kind", INT), ("b_r", FP), ("b_l", FP), ("m_r", FP), ("m_l", FP), ("humps", FP), ("humps_k", INT)]
+)
 
 
 @njit(cache=True)
 def _new_deadzone(kind, b_r, b_l, m_r, m_l, humps):
     r = structref.new(DEADZONE_T)
-    r.kind, r.b_r, r.b_l, r.m_r, r.m_l, r.humps = kind, b_r, b_l, m_r, m_l, humps
+    r.kind, r.b_r, r.b_l, r.m_r, r.m_l = kind, address(b_r), address(b_l), address(m_r), address(m_l)
+    r.humps, r.humps_k = address(humps), humps.shape[1]
     return r
 
 
@@ -126,9 +129,16 @@ def dz_inverse(kind, br, bl, mr, ml, humps, u):
     """The smallest-magnitude tau with D(tau) = u (see READING.md on the paper's branch).
 
     For the paper's right branch the first hump whose maximum reaches u is found in the
-    table, then its rising side is bisected. A u beyond the table's last hump returns that
-    hump's peak (the largest reachable output). u = 0 returns 0.
+    table ``humps`` (rows start, argmax, max), then its rising side is solved by safeguarded
+    Newton. A u beyond the table's last hump returns that hump's peak (the largest reachable
+    output). u = 0 returns 0.
     """
+    return _inverse(kind, br, bl, mr, ml, address(humps), humps.shape[0], u)
+
+
+@njit(cache=True, inline="always")
+def _inverse(kind, br, bl, mr, ml, humps, m, u):
+    """:func:`dz_inverse` with the hump table as a pointer to its m rows of 3."""
     if kind == DZ_NONE:
         return u
     if u == 0.0:
@@ -137,13 +147,12 @@ def dz_inverse(kind, br, bl, mr, ml, humps, u):
         return br + u / mr if u > 0.0 else bl + u / ml
     if u < 0.0:
         return bl - (-u) ** (1.0 / 3.0)
-    m = humps.shape[0]
     if m == 0:
         return br  # no hump tabulated (b_r beyond the table's range): nothing above 0 is reachable
     for j in range(m):
-        if humps[j, 2] >= u:
+        if humps[3 * j + 2] >= u:
             # safeguarded Newton on the rising side [start, argmax], where D is increasing
-            lo, hi = humps[j, 0], humps[j, 1]
+            lo, hi = humps[3 * j], humps[3 * j + 1]
             x = 0.5 * (lo + hi)
             for _ in range(100):
                 f = _paper_right(br, x) - u
@@ -159,7 +168,7 @@ def dz_inverse(kind, br, bl, mr, ml, humps, u):
                     return xn
                 x = xn
             return x
-    return humps[m - 1, 1]
+    return humps[3 * (m - 1) + 1]
 
 
 @njit(cache=True, inline="always")
@@ -171,7 +180,8 @@ def deadzone_output(dz, i, tau):
 @njit(cache=True, inline="always")
 def deadzone_inverse(dz, i, u):
     """D^-1(u) of joint i (the smallest-magnitude preimage, see :func:`dz_inverse`)."""
-    return dz_inverse(dz.kind, dz.b_r[i], dz.b_l[i], dz.m_r[i], dz.m_l[i], dz.humps[i], u)
+    k = dz.humps_k
+    return _inverse(dz.kind, dz.b_r[i], dz.b_l[i], dz.m_r[i], dz.m_l[i], shift(dz.humps, 3 * k * i), k, u)
 
 
 @njit(cache=True)
@@ -205,8 +215,9 @@ class Deadzone:
     def record(self, n: int, *, with_inverse: bool = True) -> DeadzoneRecord:
         """The kernels' record for n joints (``with_inverse``: tabulate what the inverse needs)."""
         P = self.params(n)
-        humps = self.humps(n) if with_inverse else np.zeros((n, 1, 3))
-        return _new_deadzone(self.kind, c_array(P[0]), c_array(P[1]), c_array(P[2]), c_array(P[3]), c_array(humps))
+        arrays = (c_array(P[0]), c_array(P[1]), c_array(P[2]), c_array(P[3]))
+        humps = c_array(self.humps(n) if with_inverse else np.zeros((n, 1, 3)))
+        return keep(_new_deadzone(self.kind, *arrays, humps), arrays, humps)
 
     def params(self, n: int) -> np.ndarray:
         """Per-joint parameters as a (4, n) array: rows b_r, b_l, m_r, m_l."""

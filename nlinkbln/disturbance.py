@@ -16,7 +16,7 @@ from numba import njit
 from numba.experimental import structref
 
 from ._checks import as_tuple, per_joint, positive_scalar
-from ._records import F1, F2, FLOAT, Record, RecordProxy, c_array
+from ._records import FLOAT, FP, INT, Record, RecordProxy, address, c_array, keep
 from ._serial import register
 from .exceptions import ConfigurationError
 
@@ -34,14 +34,23 @@ class DisturbanceRecord(RecordProxy):
 
 structref.define_boxing(DisturbanceType, DisturbanceRecord)
 DISTURBANCE_T = DisturbanceType(
-    [("amplitude", F1), ("rate", F1), ("frequency", F1), ("noise", F2), ("noise_dt", FLOAT)]
+    [
+        ("amplitude", FP),
+        ("rate", FP),
+        ("frequency", FP),
+        ("noise", FP),  # (rows, n): sample k of joint i at k n + i
+        ("noise_rows", INT),
+        ("n", INT),
+        ("noise_dt", FLOAT),
+    ]
 )
 
 
 @njit(cache=True)
 def _new_disturbance(amplitude, rate, frequency, noise, noise_dt):
     r = structref.new(DISTURBANCE_T)
-    r.amplitude, r.rate, r.frequency, r.noise, r.noise_dt = amplitude, rate, frequency, noise, noise_dt
+    r.amplitude, r.rate, r.frequency = address(amplitude), address(rate), address(frequency)
+    r.noise, r.noise_rows, r.n, r.noise_dt = address(noise), noise.shape[0], noise.shape[1], noise_dt
     return r
 
 
@@ -59,12 +68,12 @@ def disturbance(dis, t, tn, i):
     that ends on a hold boundary reads the interval's own sample.
     """
     f = disturbance_known(dis, t, i)
-    rows = dis.noise.shape[0]
+    rows = dis.noise_rows
     if rows > 0:
         k = int(tn / dis.noise_dt)
         if k >= rows:
             k = rows - 1
-        f += dis.noise[k, i]
+        f += dis.noise[k * dis.n + i]
     return f
 
 
@@ -158,6 +167,5 @@ class Disturbance:
     def record(self, n: int, duration: float) -> DisturbanceRecord:
         """The kernels' record for n joints, with the noise samples covering [0, duration]."""
         P = self.params(n)
-        return _new_disturbance(
-            c_array(P[0]), c_array(P[1]), c_array(P[2]), c_array(self.noise_table(n, duration)), float(self.noise_dt)
-        )
+        arrays = (c_array(P[0]), c_array(P[1]), c_array(P[2]), c_array(self.noise_table(n, duration)))
+        return keep(_new_disturbance(*arrays, float(self.noise_dt)), arrays)

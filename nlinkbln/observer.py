@@ -22,7 +22,7 @@ from numba import njit
 from numba.experimental import structref
 
 from ._checks import as_tuple, finite, per_joint, positive_scalar
-from ._records import F1, FLOAT, INT, Record, RecordProxy, c_array
+from ._records import FLOAT, FP, INT, Record, RecordProxy, address, c_array, keep
 from ._serial import register
 from .exceptions import ConfigurationError
 
@@ -39,13 +39,13 @@ class ObserverRecord(RecordProxy):
 
 
 structref.define_boxing(ObserverType, ObserverRecord)
-OBSERVER_T = ObserverType([("order", INT), ("eps", FLOAT), ("inv_eps", FLOAT), ("lam", F1), ("vmax", F1)])
+OBSERVER_T = ObserverType([("order", INT), ("eps", FLOAT), ("inv_eps", FLOAT), ("lam", FP), ("vmax", FP)])
 
 
 @njit(cache=True)
 def _new_observer(order, eps, lam, vmax):
     r = structref.new(OBSERVER_T)
-    r.order, r.eps, r.inv_eps, r.lam, r.vmax = order, eps, 1.0 / eps, lam, vmax
+    r.order, r.eps, r.inv_eps, r.lam, r.vmax = order, eps, 1.0 / eps, address(lam), address(vmax)
     return r
 
 
@@ -58,12 +58,12 @@ def estimate(obs, pi, i):
 
 
 @njit(cache=True, inline="always")
-def derivative(obs, pi, x1, dpi):
-    """pi' of Lemma 2 with (46)-(47) as corrected in READING.md, for every joint."""
+def derivative(obs, pi, x1, dpi, n):
+    """pi' of Lemma 2 with (46)-(47) as corrected in READING.md, for the n joints."""
     r = obs.order
     inv_eps = obs.inv_eps
     lam = obs.lam
-    for i in range(x1.size):
+    for i in range(n):
         b0 = i * r
         for j in range(r - 1):
             dpi[b0 + j] = pi[b0 + j + 1] * inv_eps
@@ -76,7 +76,7 @@ def derivative(obs, pi, x1, dpi):
 @njit(cache=True)
 def _derivative_rows(obs, pi, x1):
     out = np.empty_like(pi)
-    derivative(obs, pi, x1, out)
+    derivative(obs, address(pi), address(x1), address(out), x1.size)
     return out
 
 
@@ -158,7 +158,8 @@ class HighGainObserver:
             if self.velocity_bound is None
             else per_joint("observer velocity_bound", self.velocity_bound, n)
         )
-        return _new_observer(self.order, float(self.eps), c_array(self.lam), c_array(vb))
+        arrays = (c_array(self.lam), c_array(vb))
+        return keep(_new_observer(self.order, float(self.eps), *arrays), arrays)
 
     def derivative(self, pi: Any, x1: Any) -> np.ndarray:
         """pi' for pi of shape (n, r) and x1 of shape (n,) (the simulator's kernel)."""

@@ -15,8 +15,8 @@ from numba import njit
 from numba.experimental import structref
 
 from ._checks import per_joint
-from ._integrate import NONFINITE
-from ._records import F1, I1, INT, Record, RecordProxy, c_array, c_int_array
+from ._integrate import N_OUT, NONFINITE
+from ._records import FP, INT, IP, Record, RecordProxy, address, c_array, c_int_array, keep
 from .deadzone import DEADZONE_T, Deadzone, NonlinearDeadzone, deadzone_output
 from .disturbance import DISTURBANCE_T, Disturbance, disturbance
 from .exceptions import ConfigurationError
@@ -37,13 +37,14 @@ class PlantRecord(RecordProxy):
 structref.define_boxing(PlantType, PlantRecord)
 PLANT_T = PlantType(
     [
-        ("idx_q", I1),  # each joint's first entry in Pinocchio's q
-        ("continuous", I1),  # 1: a continuous joint, (cos, sin) in Pinocchio's q
-        ("damping", F1),  # d (n,)
+        ("n", INT),
+        ("idx_q", IP),  # each joint's first entry in Pinocchio's q
+        ("continuous", IP),  # 1: a continuous joint, (cos, sin) in Pinocchio's q
+        ("damping", FP),  # d (n,)
         ("saturate", INT),  # 1: clip the received torque at the effort limits
-        ("effort", F1),  # the received-torque limits (n,)
-        ("cmd_lo", F1),  # D^-1(-effort): the command range
-        ("cmd_hi", F1),  # D^-1(effort)
+        ("effort", FP),  # the received-torque limits (n,)
+        ("cmd_lo", FP),  # D^-1(-effort): the command range
+        ("cmd_hi", FP),  # D^-1(effort)
         ("deadzone", DEADZONE_T),
         ("disturbance", DISTURBANCE_T),
     ]
@@ -53,14 +54,15 @@ PLANT_T = PlantType(
 @njit(cache=True)
 def _new_plant(idx_q, continuous, damping, saturate, effort, cmd_lo, cmd_hi, deadzone, dist):
     r = structref.new(PLANT_T)
-    r.idx_q, r.continuous, r.damping, r.saturate, r.effort = idx_q, continuous, damping, saturate, effort
-    r.cmd_lo, r.cmd_hi, r.deadzone, r.disturbance = cmd_lo, cmd_hi, deadzone, dist
+    r.n, r.idx_q, r.continuous, r.damping = damping.size, address(idx_q), address(continuous), address(damping)
+    r.saturate, r.effort, r.cmd_lo, r.cmd_hi = saturate, address(effort), address(cmd_lo), address(cmd_hi)
+    r.deadzone, r.disturbance = deadzone, dist
     return r
 
 
 @njit(cache=True, inline="always")
 def plant_input(plant, work, t, tn, dq, s):
-    """u = sat(D(tau)) - f_dis(t) - d q' into work.u (tau from work.tau); returns a flag.
+    """u = sat(D(tau)) - f_dis(t) - d q' into work.u (tau from work.tau, dq a pointer); returns a flag.
 
     sat clips the torque the joint receives at its effort limit (``saturate``). The received
     torque and f_dis go to work.dtau and work.fdis. At stage 0 the outputs are copied to
@@ -70,7 +72,8 @@ def plant_input(plant, work, t, tn, dq, s):
     dz, dis, damp = plant.deadzone, plant.disturbance, plant.damping
     sat, eff = plant.saturate, plant.effort
     flag = 0
-    for i in range(u.size):
+    n = plant.n
+    for i in range(n):
         d = deadzone_output(dz, i, tau[i])
         if sat == 1:
             lim = eff[i]
@@ -84,15 +87,14 @@ def plant_input(plant, work, t, tn, dq, s):
             flag = NONFINITE
     if s == 0:
         out, rec = work.out, work.rec
-        for a in range(out.shape[0]):
-            for i in range(u.size):
-                rec[a, i] = out[a, i]
+        for j in range(N_OUT * n):
+            rec[j] = out[j]
     return flag
 
 
 @njit(cache=True)
 def _force(plant, work, t, dq):
-    return plant_input(plant, work, t, t, dq, 1)
+    return plant_input(plant, work, t, t, address(dq), 1)
 
 
 @dataclass(eq=False)
@@ -200,17 +202,11 @@ class Plant:
         n = self.n
         lo, hi = self.command_limits()
         saturate = 1 if self.saturation and np.any(np.isfinite(self.effort_vector)) else 0
-        return _new_plant(
-            c_int_array(self.robot._idx_q),
-            c_int_array([1 if c else 0 for c in self.robot._continuous]),
-            c_array(self.damping_vector),
-            saturate,
-            c_array(self.received_limits()),
-            c_array(lo),
-            c_array(hi),
-            self.deadzone.record(n),
-            self.disturbance.record(n, duration),
-        )
+        ints = (c_int_array(self.robot._idx_q), c_int_array([1 if c else 0 for c in self.robot._continuous]))
+        arrays = (c_array(self.damping_vector), c_array(self.received_limits()), c_array(lo), c_array(hi))
+        dz, dis = self.deadzone.record(n), self.disturbance.record(n, duration)
+        rec = _new_plant(ints[0], ints[1], arrays[0], saturate, arrays[1], arrays[2], arrays[3], dz, dis)
+        return keep(rec, ints, arrays, dz, dis)
 
     def generalized_force(self, t: float, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """sat(D(tau)) - f_dis(t) - d * dq, the force ABA receives (sat: the effort limits; the

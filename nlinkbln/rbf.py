@@ -22,7 +22,7 @@ from numba import njit
 from numba.experimental import structref
 
 from ._checks import as_tuple, per_joint
-from ._records import F1, F2, I1, I2, INT, Record, RecordProxy, c_array, c_int_array
+from ._records import FP, INT, IP, Record, RecordProxy, address, c_array, c_int_array, keep, shift
 from ._serial import register
 from .exceptions import ConfigurationError
 
@@ -43,17 +43,18 @@ NETWORK_T = NetworkType(
     [
         ("nodes", INT),  # N (0: no network)
         ("dim", INT),  # d
-        ("centres", F2),  # (N, d)
-        ("inv_eta2", F1),  # 1 / eta_k^2 (N,)
-        ("inv_scale", F1),  # 1 / s_j (d,)
-        ("gamma", F1),  # Gamma_i (n,)
-        ("sigma", F1),  # sigma_i (n,)
+        ("centres", FP),  # (N, d)
+        ("inv_eta2", FP),  # 1 / eta_k^2 (N,)
+        ("inv_scale", FP),  # 1 / s_j (d,)
+        ("gamma", FP),  # Gamma_i (n,)
+        ("sigma", FP),  # sigma_i (n,)
         ("factored", INT),  # 1: one width, S from per-input factors
         ("grid", INT),  # 1: a full grid in product order (S by outer products)
-        ("fac_values", F1),  # the distinct centre coordinates (U,)
-        ("fac_input", I1),  # the input of each (U,)
-        ("fac_index", I2),  # node k, input j -> its factor (N, d); unused on a grid
-        ("grid_counts", I1),  # factors per input on a grid (d,)
+        ("n_values", INT),  # U
+        ("fac_values", FP),  # the distinct centre coordinates (U,)
+        ("fac_input", IP),  # the input of each (U,)
+        ("fac_index", IP),  # node k, input j -> its factor (N, d); unused on a grid
+        ("grid_counts", IP),  # factors per input on a grid (d,)
     ]
 )
 
@@ -61,23 +62,38 @@ NETWORK_T = NetworkType(
 @njit(cache=True)
 def _new_network(nodes, dim, centres, inv_eta2, inv_scale, gamma, sigma, factored, grid, values, inputs, index, counts):
     r = structref.new(NETWORK_T)
-    r.nodes, r.dim, r.centres, r.inv_eta2, r.inv_scale = nodes, dim, centres, inv_eta2, inv_scale
-    r.gamma, r.sigma, r.factored, r.grid = gamma, sigma, factored, grid
-    r.fac_values, r.fac_input, r.fac_index, r.grid_counts = values, inputs, index, counts
+    r.nodes, r.dim, r.centres, r.inv_eta2, r.inv_scale = (
+        nodes,
+        dim,
+        address(centres),
+        address(inv_eta2),
+        address(inv_scale),
+    )
+    r.gamma, r.sigma, r.factored, r.grid = address(gamma), address(sigma), factored, grid
+    r.n_values, r.fac_values, r.fac_input = values.size, address(values), address(inputs)
+    r.fac_index, r.grid_counts = address(index), address(counts)
     return r
+
+
+def _network_record(nodes: int, dim: int, arrays: tuple, factored: int, grid: int, ints: tuple) -> NetworkRecord:
+    c, ie, isc, g, sg, values = arrays
+    inputs, index, counts = ints
+    return keep(
+        _new_network(nodes, dim, c, ie, isc, g, sg, factored, grid, values, inputs, index, counts), arrays, ints
+    )
 
 
 def empty_network_record(n: int) -> NetworkRecord:
     """The record of an absent network (no nodes: its output is 0)."""
-    z1, zi = np.zeros(0), np.zeros(0, dtype=np.int64)
-    return _new_network(
-        0, 0, np.zeros((0, 0)), z1, z1, np.zeros(n), np.zeros(n), 0, 0, z1, zi, np.zeros((0, 0), dtype=np.int64), zi
+    z1, zi = np.zeros(1), np.zeros(1, dtype=np.int64)
+    return _network_record(
+        0, 0, (np.zeros((1, 1)), z1, z1, np.zeros(n), np.zeros(n), z1), 0, 0, (zi, np.zeros((1, 1), dtype=np.int64), zi)
     )
 
 
 @njit(cache=True, inline="always")
-def basis(net, X, xo, S, F):
-    """S(X[xo : xo + d]) into S[:N] (eq. 7); F is scratch for the per-input factors."""
+def basis(net, X, S, F):
+    """S(X) into S[:N] (eq. 7), X a pointer to the d inputs; F is scratch for the per-input factors."""
     N, d = net.nodes, net.dim
     isc = net.inv_scale
     if net.factored == 1:
@@ -85,9 +101,9 @@ def basis(net, X, xo, S, F):
         # distinct centre coordinate (8 exponentials for the paper's 2^4 grid, not 16)
         ie = net.inv_eta2[0]
         vals, inp = net.fac_values, net.fac_input
-        for a in range(vals.size):
+        for a in range(net.n_values):
             j = inp[a]
-            diff = (X[xo + j] - vals[a]) * isc[j]
+            diff = (X[j] - vals[a]) * isc[j]
             F[a] = math.exp(-diff * diff * ie)
         if net.grid == 1:
             # a full grid in lexicographic order: S is the outer product of the per-input
@@ -109,27 +125,26 @@ def basis(net, X, xo, S, F):
             for k in range(N):
                 p = 1.0
                 for j in range(d):
-                    p *= F[idx[k, j]]
+                    p *= F[idx[k * d + j]]
                 S[k] = p
     else:
         c, ie = net.centres, net.inv_eta2
         for k in range(N):  # eq. (7)
             acc = 0.0
             for j in range(d):
-                diff = (X[xo + j] - c[k, j]) * isc[j]
+                diff = (X[j] - c[k * d + j]) * isc[j]
                 acc += diff * diff
             S[k] = math.exp(-acc * ie[k])
 
 
 @njit(cache=True, inline="always")
-def network(net, X, perjoint, e2, W, dW, S, F, out):
-    """W_i^T S(X_i) per joint into out, and the update law (29)/(30) into dW.
+def network(net, X, perjoint, e2, W, dW, S, F, out, n):
+    """W_i^T S(X_i) per joint into out, and the update law (29)/(30) into dW, for n joints.
 
     W, dW: (N x n) row-major, column i is joint i's W_i. X: per joint, joint i's four inputs
     at 4 i; globally, all 4n inputs (one basis for every joint). W_i' = -Gamma_i (S e2_i + sigma_i W_i).
     """
     N = net.nodes
-    n = out.size
     if N == 0:
         for i in range(n):
             out[i] = 0.0
@@ -137,7 +152,7 @@ def network(net, X, perjoint, e2, W, dW, S, F, out):
     gam, sig = net.gamma, net.sigma
     for i in range(n):
         if perjoint == 1 or i == 0:
-            basis(net, X, 4 * i if perjoint == 1 else 0, S, F)
+            basis(net, shift(X, 4 * i) if perjoint == 1 else X, S, F)
         gi, si, ei = gam[i], sig[i], e2[i]
         acc = 0.0
         for k in range(N):
@@ -151,9 +166,9 @@ def network(net, X, perjoint, e2, W, dW, S, F, out):
 @njit(cache=True)
 def _basis_rows(net, X):
     S = np.empty((X.shape[0], net.nodes))
-    F = np.empty(max(net.fac_values.size, 1))
+    F = np.empty(max(net.n_values, 1))
     for a in range(X.shape[0]):
-        basis(net, X[a], 0, S[a], F)
+        basis(net, address(X[a]), address(S[a]), address(F))
     return S
 
 
@@ -270,17 +285,15 @@ class RBFNetwork:
         fac = _factorisation(c, eta2)
         N, d = c.shape
         if fac is None:
-            values, inputs, index, counts, grid = np.zeros(0), np.zeros(0), np.zeros((0, d)), np.zeros(0), 0
+            values, inputs, index, counts, grid = np.zeros(0), np.zeros(1), np.zeros((1, d)), np.zeros(1), 0
         else:
             values, inputs, index = fac
             grid = 1 if index.ndim == 1 else 0
-            counts = index[1:] if grid else np.zeros(0)
-            index = np.zeros((0, d)) if grid else index
-        return _new_network(
-            N, d, c_array(c), c_array(1.0 / eta2), c_array(1.0 / sc), c_array(g), c_array(sg),
-            0 if fac is None else 1, grid, c_array(values), c_int_array(inputs), c_int_array(index),
-            c_int_array(counts),
-        )  # fmt: skip
+            counts = index[1:] if grid else np.zeros(1)
+            index = np.zeros((1, d)) if grid else index
+        arrays = (c_array(c), c_array(1.0 / eta2), c_array(1.0 / sc), c_array(g), c_array(sg), c_array(values))
+        ints = (c_int_array(inputs), c_int_array(index), c_int_array(counts))
+        return _network_record(N, d, arrays, 0 if fac is None else 1, grid, ints)
 
 
 def _factorisation(c: np.ndarray, eta2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:

@@ -18,7 +18,7 @@ from numba import njit
 from numba.experimental import structref
 
 from ._checks import as_tuple, per_joint
-from ._records import F2, INT, Record, RecordProxy, c_array
+from ._records import FP, INT, Record, RecordProxy, address, c_array, keep
 from ._serial import register
 from .exceptions import ConfigurationError
 
@@ -40,60 +40,66 @@ class ReferenceRecord(RecordProxy):
 
 
 structref.define_boxing(ReferenceType, ReferenceRecord)
-REFERENCE_T = ReferenceType([("kind", INT), ("table", F2), ("external", F2)])
+REFERENCE_T = ReferenceType(
+    [("kind", INT), ("table", FP), ("rows", INT), ("cols", INT), ("external", FP)]  # table: (rows, cols)
+)
 
 
 @njit(cache=True)
 def _new_reference(kind, table, external):
     r = structref.new(REFERENCE_T)
-    r.kind, r.table, r.external = kind, table, external
+    r.kind, r.table, r.rows, r.cols = kind, address(table), table.shape[0], table.shape[1]
+    r.external = address(external)
     return r
 
 
 @njit(cache=True, inline="always")
 def reference(ref, t, qd, dqd, ddqd):
     """q_d, q_d', q_d'' at time t into qd, dqd, ddqd (n entries each)."""
-    n = qd.size
     tab = ref.table
-    if ref.kind == REF_SINE:  # rows: offset, amplitude, frequency, phase
+    nc = ref.cols
+    if ref.kind == REF_SINE:  # rows: offset, amplitude, frequency, phase; n columns
+        n = nc
         for i in range(n):
-            off, amp, om, ph = tab[0, i], tab[1, i], tab[2, i], tab[3, i]
+            off, amp, om, ph = tab[i], tab[nc + i], tab[2 * nc + i], tab[3 * nc + i]
             s, c = math.sin(om * t + ph), math.cos(om * t + ph)
             qd[i] = off + amp * s
             dqd[i] = amp * om * c
             ddqd[i] = -amp * om * om * s
-    elif ref.kind == REF_QUINTIC:  # rows: time, then the waypoint
-        m = tab.shape[0]
+    elif ref.kind == REF_QUINTIC:  # rows: time, then the waypoint; 1 + n columns
+        n = nc - 1
+        m = ref.rows
         j = 0
-        if t <= tab[0, 0]:
+        if t <= tab[0]:
             s = 0.0
-        elif t >= tab[m - 1, 0]:
+        elif t >= tab[(m - 1) * nc]:
             j, s = m - 2, 1.0
         else:
-            while tab[j + 1, 0] < t:
+            while tab[(j + 1) * nc] < t:
                 j += 1
-            s = (t - tab[j, 0]) / (tab[j + 1, 0] - tab[j, 0])
-        h = tab[j + 1, 0] - tab[j, 0]
+            s = (t - tab[j * nc]) / (tab[(j + 1) * nc] - tab[j * nc])
+        h = tab[(j + 1) * nc] - tab[j * nc]
         p = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
         dp = 30.0 * s * s * (1.0 - 2.0 * s + s * s) / h
         ddp = (60.0 * s - 180.0 * s * s + 120.0 * s * s * s) / (h * h)
         for i in range(n):
-            a = tab[j, 1 + i]
-            d = tab[j + 1, 1 + i] - a
+            a = tab[j * nc + 1 + i]
+            d = tab[(j + 1) * nc + 1 + i] - a
             qd[i] = a + d * p
             dqd[i] = d * dp
             ddqd[i] = d * ddp
-    else:
+    else:  # (3, n), n columns of the table
         ext = ref.external
+        n = nc
         for i in range(n):
-            qd[i] = ext[0, i]
-            dqd[i] = ext[1, i]
-            ddqd[i] = ext[2, i]
+            qd[i] = ext[i]
+            dqd[i] = ext[n + i]
+            ddqd[i] = ext[2 * n + i]
 
 
 @njit(cache=True)
 def _evaluate(ref, t, out):
-    reference(ref, t, out[0], out[1], out[2])
+    reference(ref, t, address(out[0]), address(out[1]), address(out[2]))
 
 
 class Reference:
@@ -109,7 +115,8 @@ class Reference:
         """The kernels' record for n joints; ``external``: the (3, n) buffer a Python reference
         writes q_d, q_d', q_d'' into (default: a new zeroed one)."""
         ext = np.zeros((3, n)) if external is None else external
-        return _new_reference(self.kind, c_array(self.table(n)), ext)
+        table = c_array(self.table(n))
+        return keep(_new_reference(self.kind, table, ext), table, ext)
 
     def __call__(self, t: float, n: int) -> RefTriple:
         out = np.zeros((3, n))

@@ -9,7 +9,7 @@ from numba import njit
 from numba.experimental import structref
 
 from .._checks import as_tuple, per_joint
-from .._records import F1, INT, Record, RecordProxy, c_array
+from .._records import FP, INT, Record, RecordProxy, address, c_array, keep
 from ..exceptions import ConfigurationError
 
 __all__ = ["BARRIERS", "Barrier", "BarrierRecord", "register_barrier"]
@@ -25,13 +25,13 @@ class BarrierRecord(RecordProxy):
 
 
 structref.define_boxing(BarrierType, BarrierRecord)
-BARRIER_T = BarrierType([("kind", INT), ("b", F1), ("weight", F1)])
+BARRIER_T = BarrierType([("kind", INT), ("b", FP), ("weight", FP)])
 
 
 @njit(cache=True)
 def _new_barrier(kind, b, weight):
     r = structref.new(BARRIER_T)
-    r.kind, r.b, r.weight = kind, b, weight
+    r.kind, r.b, r.weight = kind, address(b), address(weight)
     return r
 
 
@@ -85,7 +85,8 @@ class Barrier:
 
     def record(self, n: int) -> BarrierRecord:
         """The kernels' record for n joints."""
-        return _new_barrier(self.kind, c_array(self.bound(n)), c_array(self.weights(n)))
+        arrays = (c_array(self.bound(n)), c_array(self.weights(n)))
+        return keep(_new_barrier(self.kind, *arrays), arrays)
 
     def as_kind(self, constrained: bool, b: Any = None) -> Barrier:
         """This barrier (constrained; the log barrier if this one is not) or the quadratic, with this

@@ -5,6 +5,7 @@ from __future__ import annotations
 from numba import njit
 
 from .._integrate import OK, OUTSIDE_BARRIER, begin_stage, stage_c
+from .._records import shift
 from ..barriers.kernels import barrier_term
 from ..trajectory import reference
 
@@ -15,14 +16,14 @@ __all__ = ["errors", "prepare"]
 def errors(work, ref, law, t, q, x2):
     """q_d, q_d', q_d'' at t, then e1 (12), alpha (17), alpha' (READING.md), e2 (13) and the
     barrier term dV1/de1 into the workspace's rows, from q and the velocity x2 the law uses
-    (``law.k1``, ``law.barrier``). Returns OUTSIDE_BARRIER if a joint is outside its domain."""
+    (pointers; ``law.k1``, ``law.barrier``). Returns OUTSIDE_BARRIER if a joint is outside its domain."""
     qd, dqd, ddqd = work.qd, work.dqd, work.ddqd
     reference(ref, t, qd, dqd, ddqd)
     e1r, e2r, alr, dalr, bar = work.e1, work.e2, work.alpha, work.dalpha, work.bar
     k1 = law.k1
     barrier = law.barrier
     flag = OK
-    for i in range(q.size):
+    for i in range(work.n):
         e1 = q[i] - qd[i]
         al = -(k1[i] * e1 - dqd[i])
         e1r[i] = e1
@@ -45,9 +46,9 @@ def prepare(s, t, h, sys, law, ddq_prev):
     """
     work = sys.work
     flag, s = begin_stage(s, h, work, sys.plant, ddq_prev)
-    n = work.u.size
+    n = work.n
     ys, x2 = work.ys, work.x2
     for i in range(n):
         x2[i] = ys[n + i]
-    flag |= errors(work, sys.ref, law, t + stage_c(work, s) * h, ys[:n], ys[n : 2 * n])
+    flag |= errors(work, sys.ref, law, t + stage_c(work, s) * h, ys, shift(ys, n))
     return flag

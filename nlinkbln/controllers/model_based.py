@@ -13,7 +13,7 @@ from numba.experimental import structref
 
 from .._checks import as_tuple, gain_matrix
 from .._integrate import stage_c
-from .._records import F1, F2, INT, Record, RecordProxy, c_array
+from .._records import FP, INT, Record, RecordProxy, address, c_array, keep, shift
 from .._serial import register
 from ..barriers import LogBarrier, Quadratic
 from ..barriers.base import BARRIER_T
@@ -42,21 +42,21 @@ class LawRecord(RecordProxy):
 
 structref.define_boxing(ModelLawType, LawRecord)
 structref.define_boxing(PDLawType, LawRecord)
-MODEL_LAW_T = ModelLawType([("k1", F1), ("K2", F2), ("barrier", BARRIER_T), ("feedforward", INT)])
-PD_LAW_T = PDLawType([("k1", F1), ("kp", F2), ("kd", F2), ("barrier", BARRIER_T)])
+MODEL_LAW_T = ModelLawType([("k1", FP), ("K2", FP), ("barrier", BARRIER_T), ("feedforward", INT)])  # K2: (n, n)
+PD_LAW_T = PDLawType([("k1", FP), ("kp", FP), ("kd", FP), ("barrier", BARRIER_T)])  # kp, kd: (n, n)
 
 
 @njit(cache=True)
 def _new_model_law(k1, K2, barrier, feedforward):
     r = structref.new(MODEL_LAW_T)
-    r.k1, r.K2, r.barrier, r.feedforward = k1, K2, barrier, feedforward
+    r.k1, r.K2, r.barrier, r.feedforward = address(k1), address(K2), barrier, feedforward
     return r
 
 
 @njit(cache=True)
 def _new_pd_law(k1, kp, kd, barrier):
     r = structref.new(PD_LAW_T)
-    r.k1, r.kp, r.kd, r.barrier = k1, kp, kd, barrier
+    r.k1, r.kp, r.kd, r.barrier = address(k1), address(kp), address(kd), barrier
     return r
 
 
@@ -69,8 +69,8 @@ def model_finish(s, t, h, sys, law, R, C):
     model and is added too. The law knows D and commands tau = D^-1(u) (READING.md).
     """
     work, plant = sys.work, sys.plant
-    n = work.u.size
-    dq = work.ys[n : 2 * n]
+    n = work.n
+    dq = shift(work.ys, n)
     ts = t + stage_c(work, s) * h
     e2, bar, tau = work.e2, work.bar, work.tau
     K2 = law.K2
@@ -80,7 +80,7 @@ def model_finish(s, t, h, sys, law, R, C):
         # eq. (25) without Delta tau: the wanted D(tau)
         acc = R[i] - bar[i]
         for j in range(n):
-            acc -= (K2[i, j] + C[i, j]) * e2[j]
+            acc -= (K2[i * n + j] + C[i, j]) * e2[j]
         if law.feedforward == 1:
             acc += disturbance_known(dis, ts, i)  # the noise is never known
         acc += damp[i] * dq[i]  # the model includes the plant's viscous damping
@@ -95,8 +95,8 @@ def pd_finish(s, t, h, sys, law, R, C):
     """PD + gravity after :func:`~nlinkbln.controllers.common.prepare`: tau = G - Kp e1 - Kd (q' - q_d'),
     ``R`` = G(q) (``C`` is not used)."""
     work, plant = sys.work, sys.plant
-    n = work.u.size
-    dq = work.ys[n : 2 * n]
+    n = work.n
+    dq = shift(work.ys, n)
     ts = t + stage_c(work, s) * h
     e1, dqd, tau = work.e1, work.dqd, work.tau
     kp, kd = law.kp, law.kd
@@ -104,7 +104,7 @@ def pd_finish(s, t, h, sys, law, R, C):
     for i in range(n):
         acc = R[i]
         for j in range(n):
-            acc -= kp[i, j] * e1[j] + kd[i, j] * (dq[j] - dqd[j])
+            acc -= kp[i * n + j] * e1[j] + kd[i * n + j] * (dq[j] - dqd[j])
         if sat == 1:
             acc = min(max(acc, lo[i]), hi[i])
         tau[i] = acc
@@ -148,9 +148,8 @@ class ModelBased(Controller):
 
     def law(self, plant: Any) -> LawRecord:  # noqa: D102
         k1, K2 = self._gains(plant.n, self.k1, self.K2)
-        return _new_model_law(
-            c_array(k1), c_array(K2), self.barrier.record(plant.n), 1 if self.compensate_disturbance else 0
-        )
+        arrays, bar = (c_array(k1), c_array(K2)), self.barrier.record(plant.n)
+        return keep(_new_model_law(*arrays, bar, 1 if self.compensate_disturbance else 0), arrays, bar)
 
 
 @register
@@ -179,9 +178,6 @@ class PDGravity(Controller):
     def law(self, plant: Any) -> LawRecord:  # noqa: D102
         n = plant.n
         k1, kd = self._gains(n, np.ones(n), self.kd)  # k1 only forms the reported e2
-        return _new_pd_law(
-            c_array(k1),
-            c_array(gain_matrix("kp", self.kp, n)),
-            c_array(kd),
-            Quadratic(self.barrier.b, self.barrier.weight).record(n),
-        )
+        arrays = (c_array(k1), c_array(gain_matrix("kp", self.kp, n)), c_array(kd))
+        bar = Quadratic(self.barrier.b, self.barrier.weight).record(n)
+        return keep(_new_pd_law(*arrays, bar), arrays, bar)

@@ -13,7 +13,7 @@ from numba.experimental import structref
 
 from .._checks import as_tuple, per_joint, positive_scalar
 from .._integrate import begin_stage, stage_c
-from .._records import F1, F2, FLOAT, INT, Record, RecordProxy, c_array
+from .._records import FLOAT, FP, INT, Record, RecordProxy, address, c_array, keep, shift
 from .._serial import register
 from ..barriers import LogBarrier
 from ..barriers.base import BARRIER_T
@@ -42,9 +42,9 @@ class RBFLawRecord(RecordProxy):
 structref.define_boxing(RBFLawType, RBFLawRecord)
 RBF_LAW_T = RBFLawType(
     [
-        ("k1", F1),
-        ("K2", F2),
-        ("e2_gain", F1),  # c_i of the -c_i e2_i term (paper: 1)
+        ("k1", FP),
+        ("K2", FP),  # (n, n)
+        ("e2_gain", FP),  # c_i of the -c_i e2_i term (paper: 1)
         ("barrier", BARRIER_T),
         ("net", NETWORK_T),  # W: C alpha + G + M alpha', eq. (31)
         ("net_tau", NETWORK_T),  # W_tau: Delta tau, eq. (32)
@@ -55,11 +55,11 @@ RBF_LAW_T = RBFLawType(
         ("filtered", INT),  # 1: X_tau reads the filtered torque tau_f (a state)
         ("filt_at", INT),  # where tau_f starts in z
         ("inv_tf", FLOAT),  # 1 / T_f
-        ("X", F1),  # scratch: the networks' inputs (4n,)
-        ("S", F1),  # scratch: the basis
-        ("F", F1),  # scratch: the basis's per-input factors
-        ("nn", F1),  # scratch: W^T S (n,)
-        ("nn_tau", F1),  # scratch: W_tau^T S (n,)
+        ("X", FP),  # scratch: the networks' inputs (4n,)
+        ("S", FP),  # scratch: the basis
+        ("F", FP),  # scratch: the basis's per-input factors
+        ("nn", FP),  # scratch: W^T S (n,)
+        ("nn_tau", FP),  # scratch: W_tau^T S (n,)
     ]
 )
 
@@ -68,10 +68,17 @@ RBF_LAW_T = RBFLawType(
 def _new_rbf_law(k1, K2, e2_gain, barrier, net, net_tau, per_joint, output_feedback, observer, obs_at, filtered,
                  filt_at, inv_tf, X, S, F, nn, nn_tau):  # fmt: skip
     r = structref.new(RBF_LAW_T)
-    r.k1, r.K2, r.e2_gain, r.barrier, r.net, r.net_tau = k1, K2, e2_gain, barrier, net, net_tau
+    r.k1, r.K2, r.e2_gain, r.barrier, r.net, r.net_tau = (
+        address(k1),
+        address(K2),
+        address(e2_gain),
+        barrier,
+        net,
+        net_tau,
+    )
     r.per_joint, r.output_feedback, r.observer, r.obs_at = per_joint, output_feedback, observer, obs_at
     r.filtered, r.filt_at, r.inv_tf = filtered, filt_at, inv_tf
-    r.X, r.S, r.F, r.nn, r.nn_tau = X, S, F, nn, nn_tau
+    r.X, r.S, r.F, r.nn, r.nn_tau = address(X), address(S), address(F), address(nn), address(nn_tau)
     return r
 
 
@@ -104,17 +111,16 @@ def rbf_stage(s, t, h, sys, law, ddq_prev):
     """
     work, plant = sys.work, sys.plant
     flag, s = begin_stage(s, h, work, plant, ddq_prev)
-    n = work.u.size
-    ys = work.ys
-    q, dq, z = ys[:n], ys[n : 2 * n], ys[2 * n :]
-    zd = work.k[s, 2 * n :]
+    n = work.n
+    q = work.ys
+    dq, z = shift(q, n), shift(q, 2 * n)
+    zd = shift(work.k, s * work.ny + 2 * n)
     ts = t + stage_c(work, s) * h
     obs = law.observer
-    r = obs.order
     po = law.obs_at
     x2 = work.x2
     if law.output_feedback == 1:
-        pi = z[po : po + n * r]
+        pi = shift(z, po)
         for i in range(n):
             x2[i] = estimate(obs, pi, i)  # eq. (50), saturated (Khalil)
     else:
@@ -134,9 +140,8 @@ def rbf_stage(s, t, h, sys, law, ddq_prev):
         X[b0 + blk] = x2[i]
         X[b0 + 2 * blk] = al[i]
         X[b0 + 3 * blk] = dal[i]
-    N1, N2 = law.net.nodes, law.net_tau.nodes
-    o1, o2 = N1 * n, (N1 + N2) * n
-    network(law.net, X, perjoint, e2, z[:o1], zd[:o1], law.S, law.F, law.nn)
+    o1 = law.net.nodes * n
+    network(law.net, X, perjoint, e2, z, zd, law.S, law.F, law.nn, n)
     fo = law.filt_at
     th = work.tau_hold
     for i in range(n):
@@ -146,20 +151,20 @@ def rbf_stage(s, t, h, sys, law, ddq_prev):
         X[b0 + blk] = q[i]
         X[b0 + 2 * blk] = x2[i]
         X[b0 + 3 * blk] = al[i]
-    network(law.net_tau, X, perjoint, e2, z[o1:o2], zd[o1:o2], law.S, law.F, law.nn_tau)
+    network(law.net_tau, X, perjoint, e2, shift(z, o1), shift(zd, o1), law.S, law.F, law.nn_tau, n)
 
     tau, bar, nn, nnt = work.tau, work.bar, law.nn, law.nn_tau
     K2, e2g = law.K2, law.e2_gain
     for i in range(n):
         acc = 0.0
         for j in range(n):
-            acc += K2[i, j] * e2[j]
+            acc += K2[i * n + j] * e2[j]
         # eq. (28) / (54); the -e2 term weighted per joint (paper: 1)
         tau[i] = -acc - e2g[i] * e2[i] - bar[i] + nn[i] + nnt[i]
     if plant.saturate == 1:
         limit_command(plant, law, tau, z, zd, n)
     if law.output_feedback == 1:
-        derivative(obs, z[po : po + n * r], q, zd[po : po + n * r])  # Lemma 2, (46)-(47) corrected
+        derivative(obs, shift(z, po), q, shift(zd, po), n)  # Lemma 2, (46)-(47) corrected
     if law.filtered == 1:
         inv_tf = law.inv_tf
         for i in range(n):
@@ -310,14 +315,17 @@ class StateFeedback(Controller):
         size_S = max(x.nodes for x in nets)
         size_F = max(sum(len(np.unique(np.asarray(x.centres)[:, j])) for j in range(x.dim)) for x in nets)
         N1, N2 = self._nodes()
-        obs = observer if observer is not None else HighGainObserver()
+        obs = (observer if observer is not None else HighGainObserver()).record(n)
+        bar = self.barrier.record(n)
         filtered = self._filter_size(n) > 0
-        return _new_rbf_law(
-            c_array(k1), c_array(K2), c_array(c), self.barrier.record(n), recs[0], recs[1],
-            1 if self.inputs == "per-joint" else 0, 0 if observer is None else 1, obs.record(n),
-            (N1 + N2) * n, 1 if filtered else 0, self.state_size(n) - n if filtered else 0,
-            1.0 / self.tau_filter_time, np.zeros(4 * n), np.zeros(size_S), np.zeros(size_F), np.zeros(n), np.zeros(n),
+        gains = (c_array(k1), c_array(K2), c_array(c))
+        scratch = (np.zeros(4 * n), np.zeros(size_S), np.zeros(size_F), np.zeros(n), np.zeros(n))
+        rec = _new_rbf_law(
+            *gains, bar, recs[0], recs[1], 1 if self.inputs == "per-joint" else 0, 0 if observer is None else 1, obs,
+            (N1 + N2) * n, 1 if filtered else 0, self.state_size(n) - n if filtered else 0, 1.0 / self.tau_filter_time,
+            *scratch,
         )  # fmt: skip
+        return keep(rec, gains, scratch, bar, recs, obs)
 
 
 @register
