@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ._checks import output_dir
+from .barriers import BARRIERS
 from .exceptions import ConfigurationError, NlinkblnError
 from .result import EARLY_END
 
@@ -106,7 +107,14 @@ def _parser() -> argparse.ArgumentParser:
         choices=["model-based", "state-feedback", "output-feedback", "pd"],
         help="controller (default: state-feedback)",
     )
-    s.add_argument("--unconstrained", action="store_true", help="quadratic V1 instead of the log barrier")
+    s.add_argument(
+        "--barrier",
+        choices=sorted(BARRIERS),
+        help="barrier V1 on e1 (default: log for the BLF controllers; quadratic = unconstrained)",
+    )
+    s.add_argument(
+        "--unconstrained", action="store_true", help="quadratic V1 instead of the log barrier (= --barrier quadratic)"
+    )
     s.add_argument("--bound", type=_per_joint_list, metavar="B", help="bound b on |e1| (one value or per joint)")
     s.add_argument("--k1", type=_per_joint_list, metavar="K", help="gains k_i of alpha (PD: kp)")
     s.add_argument("--k2", type=_per_joint_list, metavar="K", help="K2 = diag(K) (PD: kd)")
@@ -287,6 +295,10 @@ def _experiment(args: argparse.Namespace) -> Any:
         )
     if args.k1 is not None or args.k2 is not None:
         exp = exp.with_gains(k1=args.k1, k2=args.k2)
+    if args.unconstrained and args.barrier not in (None, "quadratic"):
+        raise ConfigurationError(f"--unconstrained is --barrier quadratic; it contradicts --barrier {args.barrier}")
+    if args.barrier is not None:
+        exp = exp.with_barrier(args.barrier)
     if args.bound is not None or args.unconstrained:
         exp = exp.with_bound(args.bound, constrained=False if args.unconstrained else None)
     if args.deadzone is not None:

@@ -264,6 +264,26 @@ class Experiment:
             )
         return dataclasses.replace(self, controller=c)
 
+    def with_barrier(self, name: str) -> Experiment:
+        """The controller with another barrier (a name of :data:`~nlinkbln.barriers.BARRIERS`:
+        ``"log"``, ``"quadratic"``, ...), keeping the bound b and the weight kappa.
+
+        Raises:
+            ConfigurationError: An unknown name, or a barrier other than the quadratic for PD
+                (whose barrier only reports the bound).
+        """
+        from .barriers import BARRIERS
+
+        if name not in BARRIERS:
+            raise ConfigurationError(f"unknown barrier {name!r}; choose one of {', '.join(sorted(BARRIERS))}")
+        c = self.controller
+        if isinstance(c, PDGravity) and name != "quadratic":
+            raise ConfigurationError(
+                f"the pd controller has no barrier term (its b only reports violations); --barrier {name} "
+                "needs model-based, state-feedback or output-feedback"
+            )
+        return dataclasses.replace(self, controller=c.with_barrier(BARRIERS[name](c.barrier.b, c.barrier.weight)))
+
     def with_bound(self, b: Any = None, *, constrained: bool | None = None) -> Experiment:
         """Override the bound and/or switch between log barrier and quadratic."""
         c = self.controller
