@@ -5,9 +5,10 @@ Implements W. He, A. O. David, Z. Yin, C. Sun, "Neural Network Control of a Robo
 Manipulator With Input Deadzone and Output Constraint", IEEE Trans. SMC: Systems, 46(6), 2016.
 """
 
-from ._numba_cache import choose_cache_dir
+from ._numba_cache import choose_cache_dir, install_cache_locator
 
 choose_cache_dir()  # before numba is imported: it reads NUMBA_CACHE_DIR once
+install_cache_locator()  # before any kernel is defined: a cached kernel is stale when any module changes
 
 from .barriers import LogBarrier, Quadratic  # noqa: E402
 from .controllers import (

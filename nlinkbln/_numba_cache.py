@@ -1,4 +1,5 @@
-"""Where numba caches the compiled kernels, and the one-time "compiling" notice.
+"""Where numba caches the compiled kernels, when a cached kernel is stale, and the one-time
+"compiling" notice.
 
 Imported by the package ``__init__`` before numba, because numba reads ``NUMBA_CACHE_DIR``
 when it is first imported.
@@ -6,12 +7,74 @@ when it is first imported.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 import sys
 from collections.abc import Callable, MutableMapping
 from pathlib import Path
+from typing import Any
 
 PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+@functools.lru_cache(maxsize=1)
+def code_hash() -> str:
+    """SHA-256 (16 hex digits) of every .py file of the package (path and content)."""
+    h = hashlib.sha256()
+    for f in sorted(PACKAGE_DIR.rglob("*.py")):
+        h.update(str(f.relative_to(PACKAGE_DIR)).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+def install_cache_locator() -> None:
+    """Make every cached kernel of this package stale when any of its modules changes.
+
+    numba stamps a cached function with the hash of its own source file only, but a stage
+    kernel inlines functions of other modules (the barrier of ``barriers/``, the deadzone, the
+    network): editing those would leave the stage's cached machine code in use, silently. The
+    locator installed here (first in numba's list, for files of this package only) keeps
+    numba's choice of folder and stamps with :func:`code_hash` instead.
+    """
+    from numba.core import caching
+
+    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None)
+    locators = getattr(impl, "_locator_classes", None)
+    if not isinstance(locators, list):  # pragma: no cover - numba internals changed
+        raise ImportError("nlinkbln needs numba's cache locators (numba >= 0.59); upgrade numba")
+    if any(getattr(c, "_nlinkbln", False) for c in locators):
+        return
+
+    class PackageLocator(caching._CacheLocator):
+        _nlinkbln = True
+
+        def __init__(self, py_func: Any, py_file: str, path: str) -> None:
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            self._cache_path = path
+
+        def get_cache_path(self) -> str:
+            return self._cache_path
+
+        def get_source_stamp(self) -> str:
+            return code_hash()
+
+        def get_disambiguator(self) -> str:
+            return str(self._lineno)
+
+        @classmethod
+        def from_function(cls, py_func: Any, py_file: str) -> Any:
+            try:
+                Path(py_file).resolve().relative_to(PACKAGE_DIR)
+            except ValueError:
+                return None  # not ours: numba's own locators decide
+            for base in (caching.UserProvidedCacheLocator, caching.InTreeCacheLocator, caching.UserWideCacheLocator):
+                loc = base.from_function(py_func, py_file)
+                if loc is not None:
+                    return cls(py_func, py_file, loc.get_cache_path())
+            return None
+
+    locators.insert(0, PackageLocator)
 
 
 def user_cache_dir(env: MutableMapping[str, str] = os.environ) -> Path:

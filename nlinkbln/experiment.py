@@ -266,7 +266,8 @@ class Experiment:
 
     def with_barrier(self, name: str) -> Experiment:
         """The controller with another barrier (a name of :data:`~nlinkbln.barriers.BARRIERS`:
-        ``"log"``, ``"quadratic"``, ...), keeping the bound b and the weight kappa.
+        ``"log"``, ``"quadratic"``, ...), keeping the bound b and the law's action on small errors
+        (:meth:`~nlinkbln.barriers.Barrier.from_log_weight`; ``"quadratic"`` is ``--unconstrained``).
 
         Raises:
             ConfigurationError: An unknown name, or a barrier other than the quadratic for PD
@@ -282,7 +283,8 @@ class Experiment:
                 f"the pd controller has no barrier term (its b only reports violations); --barrier {name} "
                 "needs model-based, state-feedback or output-feedback"
             )
-        return dataclasses.replace(self, controller=c.with_barrier(BARRIERS[name](c.barrier.b, c.barrier.weight)))
+        new = BARRIERS[name].from_log_weight(c.barrier.b, c.barrier.log_weight())
+        return dataclasses.replace(self, controller=c.with_barrier(new))
 
     def with_bound(self, b: Any = None, *, constrained: bool | None = None) -> Experiment:
         """Override the bound and/or switch between log barrier and quadratic."""

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 from nlinkbln._numba_cache import choose_cache_dir, user_cache_dir
 
@@ -41,3 +42,40 @@ def test_the_package_sets_it_before_numba_reads_it(tmp_path: Path) -> None:
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
     want = str(tmp_path / "nlinkbln" / "numba")
     assert out.split() == [want, want]
+
+
+def test_cached_kernels_are_stamped_with_the_whole_package() -> None:
+    """A stage kernel inlines other modules' functions; numba's own stamp (its file's hash) would
+    keep stale machine code after an edit of, say, a barrier. Ours is the hash of every module."""
+    from numba import njit
+
+    from nlinkbln._numba_cache import code_hash
+    from nlinkbln.controllers.rbf_blf import rbf_stage
+    from nlinkbln.deadzone import dz_inverse
+
+    for kernel in (rbf_stage, dz_inverse):
+        locator = kernel._cache._impl.locator
+        assert type(locator).__name__ == "PackageLocator"
+        assert locator.get_source_stamp() == code_hash()
+
+    def outside(x):  # a function of this test file: numba's own locator keeps it
+        return x
+
+    assert type(njit(cache=True)(outside)._cache._impl.locator).__name__ != "PackageLocator"
+
+
+def test_code_hash_changes_with_any_module(tmp_path: Path, monkeypatch: Any) -> None:
+    from nlinkbln import _numba_cache
+
+    (tmp_path / "barriers").mkdir()
+    (tmp_path / "a.py").write_text("x = 1\n")
+    (tmp_path / "barriers" / "tan.py").write_text("KIND = 2\n")
+    monkeypatch.setattr(_numba_cache, "PACKAGE_DIR", tmp_path)
+    _numba_cache.code_hash.cache_clear()
+    try:
+        before = _numba_cache.code_hash()
+        (tmp_path / "barriers" / "tan.py").write_text("KIND = 3\n")
+        _numba_cache.code_hash.cache_clear()
+        assert _numba_cache.code_hash() != before
+    finally:
+        _numba_cache.code_hash.cache_clear()

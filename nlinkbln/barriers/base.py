@@ -88,9 +88,21 @@ class Barrier:
         arrays = (c_array(self.bound(n)), c_array(self.weights(n)))
         return keep(_new_barrier(self.kind, *arrays), arrays)
 
+    @classmethod
+    def from_log_weight(cls, b: Any, weight: Any) -> Barrier:
+        """This kind of barrier with bound b whose law acts on small errors like a log barrier of
+        weight ``weight`` (the same dterm/de1 at e1 = 0); the quadratic keeps the paper's
+        convention instead (the same weight: Figs. 11-14 use 1 for both)."""
+        return cls(b, weight)  # type: ignore[call-arg]
+
+    def log_weight(self) -> Any:
+        """The weight of the log barrier that acts like this one on small errors (see
+        :meth:`from_log_weight`)."""
+        return self.weight
+
     def as_kind(self, constrained: bool, b: Any = None) -> Barrier:
-        """This barrier (constrained; the log barrier if this one is not) or the quadratic, with this
-        weight and b (or a new b)."""
+        """This barrier (constrained; the log barrier if this one is not) or the quadratic, with b
+        (or a new b) and the weight converted by :meth:`from_log_weight`."""
         from .log import LogBarrier
         from .quadratic import Quadratic
 
@@ -99,7 +111,7 @@ class Barrier:
             cls = type(self) if self.constrained else LogBarrier
         else:
             cls = Quadratic
-        return cls(self.b if b is None else b, self.weight)  # type: ignore[call-arg]
+        return cls.from_log_weight(self.b if b is None else b, self.log_weight())
 
     def _rows(self, e1: Any) -> tuple[np.ndarray, tuple[int, ...]]:
         e = np.asarray(e1, dtype=float)
