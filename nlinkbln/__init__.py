@@ -10,7 +10,7 @@ from ._numba_cache import choose_cache_dir, install_cache_locator
 choose_cache_dir()  # before numba is imported: it reads NUMBA_CACHE_DIR once
 install_cache_locator()  # before any kernel is defined: a cached kernel is stale when any module changes
 
-from .barriers import LogBarrier, Quadratic  # noqa: E402
+from .barriers import LogBarrier, Quadratic, TanBarrier  # noqa: E402
 from .controllers import (
     Controller,
     GainWarning,
@@ -61,6 +61,7 @@ __all__ = [
     "SimulationResult",
     "Sinusoid",
     "StateFeedback",
+    "TanBarrier",
     "__version__",
     "evaluate",
     "load_robot",

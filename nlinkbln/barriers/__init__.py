@@ -9,5 +9,6 @@ names ``--barrier`` and TOML accept to the classes.
 from .base import BARRIERS, Barrier
 from .log import LogBarrier
 from .quadratic import Quadratic
+from .tan import TanBarrier
 
-__all__ = ["BARRIERS", "Barrier", "LogBarrier", "Quadratic"]
+__all__ = ["BARRIERS", "Barrier", "LogBarrier", "Quadratic", "TanBarrier"]

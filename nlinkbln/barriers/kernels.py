@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from . import log, quadratic
+from . import log, quadratic, tan
 
 
 @njit(cache=True, inline="always")
@@ -14,6 +14,8 @@ def barrier_term(bar, i, e1):
     k = bar.kind
     if k == log.KIND:
         return log.term(e1, bar.b[i], bar.weight[i])
+    if k == tan.KIND:
+        return tan.term(e1, bar.b[i], bar.weight[i])
     return quadratic.term(e1, bar.b[i], bar.weight[i])
 
 
@@ -23,6 +25,8 @@ def barrier_value(bar, i, e1):
     k = bar.kind
     if k == log.KIND:
         return log.value(e1, bar.b[i], bar.weight[i])
+    if k == tan.KIND:
+        return tan.value(e1, bar.b[i], bar.weight[i])
     return quadratic.value(e1, bar.b[i], bar.weight[i])
 
 
