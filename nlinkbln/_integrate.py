@@ -148,6 +148,25 @@ def stage_c(work, s):
 
 
 @njit(cache=True, inline="always")
+def joint_configuration(idx_q, continuous, q, qp, n):
+    """Joint coordinates q (n) -> Pinocchio's configuration qp: a continuous joint's angle is
+    stored as (cos, sin) from its index idx_q[i], any other joint's coordinate as is."""
+    for i in range(n):
+        iq = idx_q[i]
+        if continuous[i] == 1:
+            qp[iq] = math.cos(q[i])
+            qp[iq + 1] = math.sin(q[i])
+        else:
+            qp[iq] = q[i]
+
+
+@njit(cache=True)
+def to_configuration(idx_q, continuous, q, qp):
+    """:func:`joint_configuration` on arrays (for :meth:`~nlinkbln.robot.RobotModel.to_pinocchio`)."""
+    joint_configuration(address(idx_q), address(continuous), address(q), address(qp), q.size)
+
+
+@njit(cache=True, inline="always")
 def stage_state(s, h, work, plant, ddq_prev):
     """Store the previous stage's q'' and form stage s's state and Pinocchio configuration.
 
@@ -174,14 +193,7 @@ def stage_state(s, h, work, plant, ddq_prev):
             a = RK_A[s] * h
             for j in range(ny):
                 ys[j] = y0[j] + a * k[kp + j]
-    idx, cont = plant.idx_q, plant.continuous
-    for i in range(n):
-        iq = idx[i]
-        if cont[i] == 1:
-            qp[iq] = math.cos(ys[i])
-            qp[iq + 1] = math.sin(ys[i])
-        else:
-            qp[iq] = ys[i]
+    joint_configuration(plant.idx_q, plant.continuous, ys, qp, n)
     ks = s * ny
     for i in range(n):  # q' is the first slope block
         k[ks + i] = ys[n + i]

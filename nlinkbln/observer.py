@@ -74,6 +74,12 @@ def derivative(obs, pi, x1, dpi, n):
 
 
 @njit(cache=True)
+def _estimate_rows(obs, pi, out):
+    for i in range(out.size):
+        out[i] = estimate(obs, address(pi), i)
+
+
+@njit(cache=True)
 def _derivative_rows(obs, pi, x1):
     out = np.empty_like(pi)
     derivative(obs, address(pi), address(x1), address(out), x1.size)
@@ -168,8 +174,13 @@ class HighGainObserver:
         return _derivative_rows(self.record(x.size), c_array(p.ravel()), x).reshape(p.shape)
 
     def estimate(self, pi: Any) -> np.ndarray:
-        """x1' estimate pi_2 / eps, eq. (50), for pi of shape (n, r) (without the velocity bound)."""
-        return np.asarray(pi, dtype=float)[:, 1] / self.eps
+        """x1' estimate sat(pi_2 / eps), eq. (50) (saturated at the velocity bound, if any), for pi
+        of shape (n, r) (the simulator's kernel)."""
+        p = c_array(pi)
+        n = p.shape[0]
+        out = np.empty(n)
+        _estimate_rows(self.record(n), p.ravel(), out)
+        return out
 
     def initial_state(self, q0: Any) -> np.ndarray:
         """pi(0) with pi_1 = q(0), pi_2 = eps * dq0_estimate (0 without one), the rest 0; shape (n, r).

@@ -118,6 +118,8 @@ class RobotModel:
             )
         self._continuous = np.array([j.kind == "continuous" for j in self.joints])
         self._idx_q = np.array([self.model.joints[i].idx_q for i in range(1, self.model.njoints)])
+        self._idx_q_c = np.ascontiguousarray(self._idx_q, dtype=np.int64)
+        self._continuous_c = self._continuous.astype(np.int64)
         self.joint_names = tuple(j.name for j in self.joints)
 
     # ------------------------------------------------------------------ building
@@ -260,16 +262,13 @@ class RobotModel:
     # --------------------------------------------------------------- coordinates
     def to_pinocchio(self, q: np.ndarray) -> np.ndarray:
         """Joint coordinates (n,) -> Pinocchio configuration (nq,)."""
-        q = np.asarray(q, dtype=float)
+        from ._integrate import to_configuration
+
+        q = np.ascontiguousarray(q, dtype=float)
         if self.model.nq == self.n:
             return q.copy()
         out = np.empty(self.model.nq)
-        for k in range(self.n):
-            i = self._idx_q[k]
-            if self._continuous[k]:
-                out[i], out[i + 1] = math.cos(q[k]), math.sin(q[k])
-            else:
-                out[i] = q[k]
+        to_configuration(self._idx_q_c, self._continuous_c, q, out)
         return out
 
     def from_pinocchio(self, q_pin: np.ndarray) -> np.ndarray:

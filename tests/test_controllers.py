@@ -7,6 +7,7 @@ import warnings
 
 import numpy as np
 import pytest
+from _formulas import basis, deadzone_paper, disturbance_paper, observer2
 
 import nlinkbln as nb
 from nlinkbln.controllers import GainWarning
@@ -92,16 +93,16 @@ def test_state_feedback_is_eq28_to_30(plant: nb.Plant) -> None:
     e2 = dq - alpha
     K2 = np.array([[4.0, 0.5], [0.5, 6.0]])
     W, Wt = z[: N * n].reshape(N, n), z[N * n : 2 * N * n].reshape(N, n)
-    net = nb.RBFNetwork.paper()
-    S = np.array([net.basis([q[i], dq[i], alpha[i], dalpha[i]]) for i in range(n)])
-    St = np.array([net.basis([tau_prev[i], q[i], dq[i], alpha[i]]) for i in range(n)])
+    c = np.array(nb.RBFNetwork.paper().centres)
+    S = np.array([basis([q[i], dq[i], alpha[i], dalpha[i]], c) for i in range(n)])
+    St = np.array([basis([tau_prev[i], q[i], dq[i], alpha[i]], c) for i in range(n)])
     tau = -K2 @ e2 - e2 - e1 / (B**2 - e1**2) + np.einsum("ki,ik->i", W, S) + np.einsum("ki,ik->i", Wt, St)
     np.testing.assert_allclose(out["tau"], tau, rtol=1e-12)
     np.testing.assert_allclose(out["e2"], e2, rtol=1e-12)
     dW = -100.0 * (S.T * e2 + 0.02 * W)
     dWt = -100.0 * (St.T * e2 + 0.02 * Wt)
     np.testing.assert_allclose(out["zdot"], np.concatenate([dW.ravel(), dWt.ravel()]), rtol=1e-12)
-    np.testing.assert_allclose(out["dtau"], nb.NonlinearDeadzone()(tau), rtol=1e-12)
+    np.testing.assert_allclose(out["dtau"], deadzone_paper(tau), rtol=1e-12)
 
 
 def test_global_inputs_use_one_basis_over_4n(plant: nb.Plant) -> None:
@@ -113,7 +114,7 @@ def test_global_inputs_use_one_basis_over_4n(plant: nb.Plant) -> None:
     out = nb.evaluate(plant, ctrl, t=0.0, q=q, dq=dq, z=z)
     alpha = -(5.0 * (q - qd) - dqd)
     dalpha = -5.0 * (dq - dqd) + ddqd
-    S = net.basis(np.concatenate([q, dq, alpha, dalpha]))
+    S = basis(np.concatenate([q, dq, alpha, dalpha]), np.array(net.centres))
     e1, e2 = q - qd, dq - alpha
     expected = -6.0 * e2 - e1 / (B**2 - e1**2) + z.reshape(12, 2).T @ S
     np.testing.assert_allclose(out["tau"], expected, rtol=1e-12)
@@ -132,7 +133,7 @@ def test_output_feedback_uses_the_observer(plant: nb.Plant) -> None:
     qd, dqd, _ = nb.Sinusoid.paper()(0.0, n)
     e2_hat = x2_hat - (-(5.0 * (q - qd) - dqd))
     np.testing.assert_allclose(out["e2"], e2_hat, rtol=1e-12)
-    np.testing.assert_allclose(out["zdot"][sl], ctrl.observer.derivative(pi, q).ravel(), rtol=1e-12)
+    np.testing.assert_allclose(out["zdot"][sl], observer2(pi, q, ctrl.observer.eps, 4.0).ravel(), rtol=1e-12)
 
 
 def test_model_based_is_eq25(plant: nb.Plant, paper_robot: nb.RobotModel) -> None:
@@ -146,7 +147,7 @@ def test_model_based_is_eq25(plant: nb.Plant, paper_robot: nb.RobotModel) -> Non
     dalpha = -5 * (dq - dqd) + ddqd
     e2 = dq - alpha
     M, C, G = paper_robot.mass_matrix(q), paper_robot.coriolis_matrix(q, dq), paper_robot.gravity(q)
-    u = -5 * e2 - e1 / (B**2 - e1**2) + C @ alpha + G + M @ dalpha + nb.Disturbance.paper()(t, 2)
+    u = -5 * e2 - e1 / (B**2 - e1**2) + C @ alpha + G + M @ dalpha + disturbance_paper(t)
     np.testing.assert_allclose(out["dtau"], u, rtol=1e-10)
     np.testing.assert_allclose(out["tau"], nb.NonlinearDeadzone().inverse(u), rtol=1e-10)
     # with the exact model the closed loop is (27): M e2' = -K2 e2 - barrier - C e2

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _formulas import deadzone_paper, disturbance_paper
 
 import nlinkbln as nb
 
@@ -14,8 +15,8 @@ def test_plant_is_eq1(paper_robot: nb.RobotModel) -> None:
     for _ in range(10):
         t, q, dq, tau = rng.uniform(0, 20), rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2), rng.uniform(-10, 30, 2)
         M, C, G = paper_robot.mass_matrix(q), paper_robot.coriolis_matrix(q, dq), paper_robot.gravity(q)
-        f = nb.Disturbance.paper()(t, 2)
-        D = nb.NonlinearDeadzone()(tau)
+        f = disturbance_paper(t)
+        D = deadzone_paper(tau)
         # M q'' + C q' + G + f_dis = D(tau)
         np.testing.assert_allclose(M @ plant.accel(t, q, dq, tau) + C @ dq + G + f, D, atol=1e-9)
 

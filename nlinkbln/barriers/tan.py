@@ -62,10 +62,12 @@ class TanBarrier(Barrier):
     constrained = True
 
     @classmethod
-    def from_log_weight(cls, b: Any, weight: Any) -> TanBarrier:  # noqa: D102
+    def from_log_weight(cls, b: Any, weight: Any) -> TanBarrier:
+        """kappa_i = weight_i / b_i^2: the log barrier's small-error spring weight / b^2."""
         bb = np.asarray(as_tuple(b), dtype=float)
         return cls(b, as_tuple(np.asarray(as_tuple(weight), dtype=float) / bb**2))
 
-    def log_weight(self) -> Any:  # noqa: D102
+    def log_weight(self) -> Any:
+        """kappa_i b_i^2."""
         bb = np.asarray(self.b, dtype=float)
         return as_tuple(np.asarray(self.weight, dtype=float) * bb**2)
