@@ -132,11 +132,11 @@ def test_bad_reproduce_arguments(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_cache_key_follows_the_code(monkeypatch: pytest.MonkeyPatch) -> None:
     """Issue 9.4: a change of the package's source invalidates reused runs."""
-    from nlinkbln import paper
+    from nlinkbln.paper import cases
 
-    case = paper.CASES[0]
-    monkeypatch.setattr(paper, "source_hash", lambda: "aaaa")
-    a = paper._case_key(case, 20.0, 1e-4)
-    assert paper._case_key(case, 20.0, 1e-4) == a
-    monkeypatch.setattr(paper, "source_hash", lambda: "bbbb")
-    assert paper._case_key(case, 20.0, 1e-4) != a
+    case = cases.CASES[0]
+    monkeypatch.setattr(cases, "source_hash", lambda: "aaaa")
+    a = cases._case_key(case, 20.0, 1e-4)
+    assert cases._case_key(case, 20.0, 1e-4) == a
+    monkeypatch.setattr(cases, "source_hash", lambda: "bbbb")
+    assert cases._case_key(case, 20.0, 1e-4) != a

@@ -1,0 +1,87 @@
+"""Figs. 5-14 of the paper, drawn from the runs (in parallel processes)."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Mapping
+from pathlib import Path
+
+from ..exceptions import ConfigurationError
+from ..result import SimulationResult
+from .cases import KINDS, PaperCase
+
+# ---------------------------------------------------------------------- figures
+FIGURES: dict[int, tuple[str, str, tuple[PaperCase, ...]]] = {
+    5: (
+        "tracking",
+        "Fig. 5: tracking, constrained, k1 = k2 = 5, K2 = diag(5, 5)",
+        tuple(PaperCase(k, True, 5.0) for k in KINDS),
+    ),
+    6: ("error", "Fig. 6: error, constrained, gain 5", tuple(PaperCase(k, True, 5.0) for k in KINDS)),
+    7: ("torque", "Fig. 7: torque inputs, constrained, gain 5", tuple(PaperCase(k, True, 5.0) for k in KINDS)),
+    8: (
+        "weights",
+        "Fig. 8: norms of the RBF network weights, constrained, gain 5",
+        tuple(PaperCase(k, True, 5.0) for k in KINDS[1:]),
+    ),
+    9: (
+        "tracking",
+        "Fig. 9: tracking, constrained, k1 = k2 = 50, K2 = diag(50, 50)",
+        tuple(PaperCase(k, True, 50.0) for k in KINDS),
+    ),
+    10: ("error", "Fig. 10: error, constrained, gain 50", tuple(PaperCase(k, True, 50.0) for k in KINDS)),
+    11: ("tracking", "Fig. 11: tracking, unconstrained, gain 5", tuple(PaperCase(k, False, 5.0) for k in KINDS[1:])),
+    12: ("error", "Fig. 12: error, unconstrained, gain 5", tuple(PaperCase(k, False, 5.0) for k in KINDS[1:])),
+    13: ("tracking", "Fig. 13: tracking, unconstrained, gain 50", tuple(PaperCase(k, False, 50.0) for k in KINDS[1:])),
+    14: ("error", "Fig. 14: error, unconstrained, gain 50", tuple(PaperCase(k, False, 50.0) for k in KINDS[1:])),
+}
+
+
+def _draw_figure(results: Mapping[str, SimulationResult], num: int, out: Path, fmt: str, dpi: int) -> Path | None:
+    from .. import plots
+
+    kind, title, cases = FIGURES[num]
+    draw = {
+        "tracking": plots.plot_tracking,
+        "error": plots.plot_error,
+        "torque": plots.plot_torque,
+        "weights": plots.plot_weight_norms,
+    }[kind]
+    present = [c for c in cases if c.id in results]
+    if not present:
+        return None
+    fig = draw([results[c.id] for c in present], [c.label for c in present], title=title)
+    path = out / f"fig{num:02d}.{fmt}"
+    fig.savefig(path, dpi=dpi)
+    return path
+
+
+_FIG_RESULTS: Mapping[str, SimulationResult] = {}
+
+
+def _figure_worker(args: tuple[int, str, str, int]) -> str | None:
+    num, out, fmt, dpi = args
+    path = _draw_figure(_FIG_RESULTS, num, Path(out), fmt, dpi)
+    return None if path is None else str(path)
+
+
+def make_figures(
+    results: Mapping[str, SimulationResult], out: Path, *, fmt: str = "png", dpi: int = 200, jobs: int = 1
+) -> list[Path]:
+    """Write ``fig05.<fmt>`` ... ``fig14.<fmt>`` into ``out`` (in ``jobs`` forked processes)."""
+    global _FIG_RESULTS
+
+    if fmt not in ("png", "pdf", "svg"):
+        raise ConfigurationError(f"figure format must be png, pdf or svg, got {fmt!r}")
+    out.mkdir(parents=True, exist_ok=True)
+    nums = list(FIGURES)
+    if jobs > 1 and "fork" in mp.get_all_start_methods():
+        _FIG_RESULTS = results  # the forked workers inherit it: nothing is pickled
+        try:
+            with mp.get_context("fork").Pool(min(jobs, len(nums))) as pool:
+                done = pool.map(_figure_worker, [(n, str(out), fmt, dpi) for n in nums])
+        finally:
+            _FIG_RESULTS = {}
+        return [Path(p) for p in done if p is not None]
+    paths = [_draw_figure(results, n, out, fmt, dpi) for n in nums]
+    return [p for p in paths if p is not None]
