@@ -25,8 +25,10 @@ from numba import njit
 
 from . import _integrate as K
 from ._checks import per_joint, positive_scalar
+from ._records import address, shift
 from .controllers.base import Controller
 from .exceptions import ConfigurationError
+from .observer import HighGainObserver, estimate
 from .plant import Plant
 from .simulate import _entry_point, build_system, model_terms
 from .trajectory import Reference, Sinusoid
@@ -35,16 +37,15 @@ __all__ = ["Runtime"]
 
 
 @njit(cache=True)
-def _load_ahead(y0, q, dq, half, observed, po, r, inv_eps, vb):
+def _load_ahead(y0, q, dq, half, observed, po, obs):
     """q + half * v and dq into the state y0, v the measured dq or the observer's saturated
     pi_2 / eps (read before this period's update); returns False if q or dq is not finite."""
     n = q.size
-    oz = 2 * n
     ok = True
+    pi = shift(address(y0), 2 * n + po)
     for i in range(n):
         if observed:
-            v = y0[oz + po + i * r + 1] * inv_eps
-            v = min(max(v, -vb[i]), vb[i])
+            v = estimate(obs, pi, i)
         else:
             v = dq[i]
         y0[i] = q[i] + half * v
@@ -134,7 +135,6 @@ class Runtime:
         self._nw = sum(sl.stop - sl.start for name, sl in parts.items() if name in ("W", "W_tau"))
         self._po, self._r = 0, 0
         self._phi, self._gam = np.zeros((1, 1)), np.zeros(1)
-        self._inv_eps, self._vb = 1.0, np.full(n, np.inf)
         self.output_feedback = "pi" in parts
         if self.output_feedback:
             obs = controller.observer  # type: ignore[attr-defined]
@@ -147,9 +147,8 @@ class Runtime:
             E = _expm(Z)
             self._phi, self._gam, self._r = E[:r, :r].copy(), E[:r, r].copy(), r
             self._po = parts["pi"].start
-            self._inv_eps = 1.0 / obs.eps
-            if obs.velocity_bound is not None:
-                self._vb = np.ascontiguousarray(np.broadcast_to(np.asarray(obs.velocity_bound, dtype=float), (n,)))
+        # the observer's record (a placeholder without one): the estimate is its kernel's
+        self._obs = (controller.observer if self.output_feedback else HighGainObserver()).record(n)  # type: ignore[attr-defined]
         self._fo, self._decay = -1, 0.0
         if "tau_f" in parts:
             self._fo = parts["tau_f"].start
@@ -204,13 +203,13 @@ class Runtime:
             # half a period ahead with the velocity the controller uses (measured, or estimated)
             observed = self.output_feedback and dq is self._dq
             t = t + 0.5 * self.dt
-            if not _load_ahead(y0, q, dq, 0.5 * self.dt, observed, self._po, max(self._r, 1), self._inv_eps, self._vb):
+            if not _load_ahead(y0, q, dq, 0.5 * self.dt, observed, self._po, self._obs):
                 raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
-        elif not _load_ahead(y0, q, dq, 0.0, False, self._po, max(self._r, 1), self._inv_eps, self._vb):
+        elif not _load_ahead(y0, q, dq, 0.0, False, self._po, self._obs):
             raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
         flag = self._evaluate(t, dq)
         if flag & K.OUTSIDE_BARRIER and t != t_meas:  # the prediction left the domain: use the measurement
-            _load_ahead(y0, q, dq, 0.0, False, self._po, max(self._r, 1), self._inv_eps, self._vb)
+            _load_ahead(y0, q, dq, 0.0, False, self._po, self._obs)
             t = t_meas
             flag = self._evaluate(t, dq)
         if flag & K.OUTSIDE_BARRIER:
