@@ -214,9 +214,15 @@ class Plant:
         from ._integrate import Workspace
 
         n = self.n
-        work = Workspace(n, self.robot.model.nq, 0)
+        t = float(t)
+        cache = getattr(self, "_force_cache", None)
+        if cache is None or t > cache[0]:  # the record's noise table covers [0, horizon]
+            horizon = max(1.0, 2.0 * t, cache[0] if cache else 0.0)
+            cache = (horizon, self.record(horizon), Workspace(n, self.robot.model.nq, 0))
+            self._force_cache = cache
+        _, rec, work = cache
         work.out[0] = per_joint("tau", tau, n)
-        _force(self.record(max(float(t), 1.0)), work.record, float(t), c_array(per_joint("dq", dq, n)))
+        _force(rec, work.record, t, c_array(per_joint("dq", dq, n)))
         return work.u.copy()
 
     def accel(self, t: float, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:

@@ -36,21 +36,18 @@ def _drive(plant: nb.Plant, ctrl: nb.Controller, duration: float, dt: float, *, 
     return np.array(out)
 
 
-def test_model_based_at_10_khz_follows_simulate(paper_robot: nb.RobotModel) -> None:
-    plant = nb.Plant(paper_robot)
-    s = nb.simulate(plant, nb.ModelBased(), duration=0.5, integrator="rk4", dt=1e-4)
-    a = _drive(plant, nb.ModelBased(), 0.5, 1e-4)
-    assert np.abs(a - s.q).max() < 0.01 * 0.005  # within 1 % of b (0.4 % over 2 s, measured)
-
-
 @pytest.mark.parametrize(
-    "ctrl", [nb.StateFeedback(), nb.OutputFeedback(k1=50.0, K2=50.0)], ids=["state-feedback", "output-feedback-g50"]
+    "ctrl",
+    [nb.ModelBased(), nb.StateFeedback(), nb.OutputFeedback(k1=50.0, K2=50.0)],
+    ids=["model-based", "state-feedback", "output-feedback-g50"],
 )
-def test_adaptive_laws_at_10_khz_follow_simulate(paper_robot: nb.RobotModel, ctrl: nb.Controller) -> None:
-    """With the midpoint hold, within 1 % of b over 1 s (a linear deadzone: see the README on the paper's)."""
+def test_the_three_laws_at_10_khz_follow_simulate_over_2_s(paper_robot: nb.RobotModel, ctrl: nb.Controller) -> None:
+    """Issue 14.3: the Pinocchio plant driven step by step by step() at dt = 1e-4 follows simulate()
+    within 1 % of b over 2 s (a linear deadzone: see the README on the paper's; output feedback at
+    gain 50, since at gain 5 its 200 Hz chatter makes any two discretisations part)."""
     plant = nb.Plant(paper_robot, deadzone=nb.LinearDeadzone())
-    s = nb.simulate(plant, ctrl, duration=1.0, integrator="rk4", dt=1e-4)
-    a = _drive(plant, ctrl, 1.0, 1e-4, measure_dq=not isinstance(ctrl, nb.OutputFeedback))
+    s = nb.simulate(plant, ctrl, duration=2.0, integrator="rk4", dt=1e-4)
+    a = _drive(plant, ctrl, 2.0, 1e-4, measure_dq=not isinstance(ctrl, nb.OutputFeedback))
     assert np.abs(a - s.q).max() < 0.01 * 0.005
 
 
