@@ -33,7 +33,7 @@ from .plant import Plant
 from .simulate import _entry_point, build_system, model_terms
 from .trajectory import Reference, Sinusoid
 
-__all__ = ["Runtime"]
+__all__ = ["HeldTorquePlant", "Runtime", "run_loop"]
 
 
 @njit(cache=True)
@@ -264,3 +264,95 @@ class Runtime:
             raise ConfigurationError(f"{path}: a state of {z.size} entries, this controller has {self.nz}")
         self.work.z()[:] = z
         self._t = None
+
+
+class HeldTorquePlant:
+    """The Pinocchio plant stepped as a real loop drives it: the torque held over each period,
+    classic RK4 of eq. (1) in between (``substeps`` per period). The interface of
+    :class:`~nlinkbln.mujoco_plant.MujocoPlant` (``reset``, ``q``, ``dq``, ``step``)."""
+
+    def __init__(self, plant: Plant) -> None:
+        if not isinstance(plant, Plant):
+            raise ConfigurationError(f"HeldTorquePlant needs a Plant, got {type(plant).__name__}")
+        self.plant = plant
+        self._y = np.zeros(2 * plant.n)
+
+    def reset(self, q: Any, dq: Any) -> None:
+        """Set the joint state."""
+        n = self.plant.n
+        self._y = np.concatenate([per_joint("q", q, n), per_joint("dq", dq, n)])
+
+    @property
+    def q(self) -> np.ndarray:
+        """Joint positions (n,)."""
+        return self._y[: self.plant.n].copy()
+
+    @property
+    def dq(self) -> np.ndarray:
+        """Joint velocities (n,)."""
+        return self._y[self.plant.n :].copy()
+
+    def step(self, t: float, tau: Any, dt: float, *, substeps: int = 1) -> None:
+        """Advance over [t, t + dt] with tau held."""
+        p, n = self.plant, self.plant.n
+        tau = np.asarray(tau, dtype=float)
+
+        def f(tt: float, y: np.ndarray) -> np.ndarray:
+            return np.concatenate([y[n:], p.accel(tt, y[:n], y[n:], tau)])
+
+        h = dt / substeps
+        y = self._y
+        for j in range(substeps):
+            s = t + j * h
+            k1 = f(s, y)
+            k2 = f(s + h / 2, y + h / 2 * k1)
+            k3 = f(s + h / 2, y + h / 2 * k2)
+            k4 = f(s + h, y + h * k3)
+            y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        self._y = y
+
+
+def run_loop(
+    runtime: Runtime,
+    plant: Any,
+    *,
+    q0: Any,
+    dq0: Any,
+    duration: float,
+    measure_dq: bool = True,
+    substeps: int = 1,
+    record_every: float = 1e-3,
+) -> dict[str, Any]:
+    """Drive ``plant`` (anything with ``reset``, ``q``, ``dq``, ``step``: :class:`HeldTorquePlant`,
+    :class:`~nlinkbln.mujoco_plant.MujocoPlant`) with ``runtime.step`` every period.
+
+    Returns:
+        ``t``, ``q``, ``e1``, ``tau`` (one row every ``record_every`` seconds), ``status``
+        ("completed" or "left the barrier"), ``t_end`` and ``message``.
+    """
+    dt = runtime.dt
+    n = runtime.n
+    runtime.reset(q0, dq0)
+    plant.reset(q0, dq0)
+    every = max(1, int(round(record_every / dt)))
+    steps = int(round(duration / dt))
+    rows: dict[str, list[np.ndarray]] = {"t": [], "q": [], "e1": [], "tau": []}
+    status, message, t = "completed", "", 0.0
+    for k in range(steps + 1):
+        t = k * dt
+        q, dq = plant.q, plant.dq
+        try:
+            tau = runtime.step(t, q, dq if measure_dq else None)
+        except ConfigurationError as exc:
+            status, message = "left the barrier", str(exc)
+            break
+        if k % every == 0 or k == steps:
+            rows["t"].append(np.array(t))
+            rows["q"].append(q)
+            rows["e1"].append(q - runtime.reference(t, n)[0])
+            rows["tau"].append(tau)
+        if k < steps:
+            plant.step(t, tau, dt, substeps=substeps)
+    out: dict[str, Any] = {k: np.array(v) for k, v in rows.items()}
+    out.update(status=status, t_end=t, message=message)
+    return out

@@ -38,3 +38,12 @@ def test_chain_cost(capsys: pytest.CaptureFixture[str]) -> None:
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 3 and lines[1].split()[0] == "2" and lines[2].split()[0] == "3"
     assert "completed" not in lines[1] and "step" not in lines[1]  # a failed run would name its status
+
+
+def test_mujoco_loop(capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("mujoco")
+    tables = _load("mujoco_loop").main(["--duration", "0.1", "--robots", "ur5"])
+    rows = tables["ur5"]
+    assert [r["plant"] for r in rows] == ["simulate()", "pinocchio", "mujoco", "pinocchio", "mujoco"]
+    assert all(r["status"] == "completed" and r["e1_over_b"] < 1 for r in rows)
+    assert "dynamics agreement" in capsys.readouterr().out

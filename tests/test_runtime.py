@@ -8,32 +8,17 @@ import numpy as np
 import pytest
 
 import nlinkbln as nb
-from nlinkbln.runtime import Runtime
+from nlinkbln.runtime import HeldTorquePlant, Runtime, run_loop
 
 
 def _drive(plant: nb.Plant, ctrl: nb.Controller, duration: float, dt: float, *, measure_dq: bool = True) -> np.ndarray:
     """The plant under Runtime.step every dt (torque held over the period, RK4 in between); q every 1 ms."""
-    rt = Runtime(plant, ctrl, dt=dt)
-    q, dq = np.zeros(plant.n), np.zeros(plant.n)
-    rt.reset(q, dq)
-    out, every = [], int(round(1e-3 / dt))
-    for k in range(int(round(duration / dt)) + 1):
-        t = k * dt
-        tau = rt.step(t, q, dq if measure_dq else None)
-        if k % every == 0:
-            out.append(q.copy())
-
-        def f(tt: float, y: np.ndarray, tau: np.ndarray = tau) -> np.ndarray:
-            return np.concatenate([y[plant.n :], plant.accel(tt, y[: plant.n], y[plant.n :], tau)])
-
-        y = np.concatenate([q, dq])
-        k1 = f(t, y)
-        k2 = f(t + dt / 2, y + dt / 2 * k1)
-        k3 = f(t + dt / 2, y + dt / 2 * k2)
-        k4 = f(t + dt, y + dt * k3)
-        y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        q, dq = y[: plant.n], y[plant.n :]
-    return np.array(out)
+    out = run_loop(
+        Runtime(plant, ctrl, dt=dt), HeldTorquePlant(plant), q0=np.zeros(plant.n), dq0=np.zeros(plant.n),
+        duration=duration, measure_dq=measure_dq,
+    )  # fmt: skip
+    assert out["status"] == "completed", out["message"]
+    return out["q"]
 
 
 @pytest.mark.parametrize(
