@@ -162,9 +162,13 @@ def _inverse(kind, br, bl, mr, ml, humps, m, u):
                     hi = x
                 df = 2.0 * (math.sin(x) + 1.0) + 2.0 * (x - br) * math.cos(x)
                 xn = x - f / df if df > 0.0 else 0.5 * (lo + hi)
+                # converged first: at the root the bracket closes on x itself, and a Newton step
+                # of zero would otherwise be taken for one leaving it (40 needless bisections)
+                if abs(xn - x) < 1e-14 * (1.0 + abs(x)):
+                    return xn
                 if not (lo < xn < hi):
                     xn = 0.5 * (lo + hi)
-                if abs(xn - x) < 1e-14 * (1.0 + abs(x)) or hi - lo < 1e-14 * (1.0 + abs(hi)):
+                if hi - lo < 1e-14 * (1.0 + abs(hi)):
                     return xn
                 x = xn
             return x

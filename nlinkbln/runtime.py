@@ -22,30 +22,81 @@ from typing import Any
 
 import numpy as np
 from numba import njit
+from numba.experimental import structref
 
 from . import _integrate as K
 from ._checks import per_joint, positive_scalar
-from ._records import address, shift
+from ._records import FLOAT, FP, INT, Record, RecordProxy, address, keep, shift
 from .controllers.base import Controller
 from .exceptions import ConfigurationError
-from .observer import HighGainObserver, estimate
+from .observer import OBSERVER_T, HighGainObserver, estimate
 from .plant import Plant
-from .simulate import _entry_point, build_system, model_terms
+from .simulate import _entry_point, build_system
 from .trajectory import Reference, Sinusoid
 
 __all__ = ["HeldTorquePlant", "Runtime", "run_loop"]
 
+_OUTSIDE = K.OUTSIDE_BARRIER
+
+
+@structref.register
+class LoopType(Record):
+    """Numba type of the Runtime's own record."""
+
+
+class LoopRecord(RecordProxy):
+    """What a period's update reads: the state's pointers and the discrete maps of z."""
+
+
+structref.define_boxing(LoopType, LoopRecord)
+LOOP_T = LoopType(
+    [
+        ("n", INT),
+        ("dt", FLOAT),
+        ("y0", FP),  # the state [q, q', z] the law reads
+        ("z", FP),  # its z part
+        ("zd", FP),  # z' at the loaded state (the stage's slope)
+        ("tau", FP),  # the law's torque
+        ("nw", INT),  # weights in z (explicit Euler)
+        ("po", INT),  # where pi starts in z
+        ("r", INT),  # the observer's order (0: none)
+        ("phi", FP),  # exp(A dt) (r, r)
+        ("gam", FP),  # its input column (r,)
+        ("fo", INT),  # where tau_f starts in z (-1: none)
+        ("decay", FLOAT),  # exp(-dt / T_f)
+        ("scratch", FP),  # (r,)
+        ("observer", OBSERVER_T),
+    ]
+)
+
 
 @njit(cache=True)
-def _load_ahead(y0, q, dq, half, observed, po, obs):
-    """q + half * v and dq into the state y0, v the measured dq or the observer's saturated
+def _new_loop(dt, y0, zd, tau, nw, po, r, phi, gam, fo, decay, scratch, observer, n):
+    rec = structref.new(LOOP_T)
+    rec.n, rec.dt, rec.y0, rec.z, rec.zd, rec.tau = (
+        n,
+        dt,
+        address(y0),
+        shift(address(y0), 2 * n),
+        address(zd),
+        address(tau),
+    )
+    rec.nw, rec.po, rec.r, rec.phi, rec.gam = nw, po, r, address(phi), address(gam)
+    rec.fo, rec.decay, rec.scratch, rec.observer = fo, decay, address(scratch), observer
+    return rec
+
+
+@njit(cache=True)
+def _load_ahead(lp, q, dq, half, observed):
+    """q + half * v and dq into the state, v the measured dq or the observer's saturated
     pi_2 / eps (read before this period's update); returns False if q or dq is not finite."""
-    n = q.size
+    n = lp.n
+    y0 = lp.y0
     ok = True
-    pi = shift(address(y0), 2 * n + po)
+    pi = shift(lp.z, lp.po)
     for i in range(n):
         if observed:
-            v = estimate(obs, pi, i)
+            v = estimate(lp.observer, pi, i)
         else:
             v = dq[i]
         y0[i] = q[i] + half * v
@@ -56,28 +107,30 @@ def _load_ahead(y0, q, dq, half, observed, po, obs):
 
 
 @njit(cache=True)
-def _advance(z, zd, tau, dt, nw, po, r, phi, gam, fo, decay, tau_out, qm):
+def _advance(lp, qm, tau_out):
     """z over one period with the measurement qm held: Euler on the weights (slope zd), exact
     observer and filter; tau out."""
-    n = tau.size
-    for j in range(nw):
+    n, z, zd, tau, dt = lp.n, lp.z, lp.zd, lp.tau, lp.dt
+    for j in range(lp.nw):
         z[j] += dt * zd[j]
     for i in range(n):
         tau_out[i] = tau[i]
+    r = lp.r
     if r > 0:
-        new = np.empty(r)
+        phi, gam, new = lp.phi, lp.gam, lp.scratch
         for i in range(n):
-            b0 = po + i * r
+            b0 = lp.po + i * r
             for a in range(r):
                 acc = gam[a] * qm[i]
                 for c in range(r):
-                    acc += phi[a, c] * z[b0 + c]
+                    acc += phi[a * r + c] * z[b0 + c]
                 new[a] = acc
             for a in range(r):
                 z[b0 + a] = new[a]
-    if fo >= 0:
+    if lp.fo >= 0:
+        decay = lp.decay
         for i in range(n):
-            j = fo + i
+            j = lp.fo + i
             z[j] = tau_out[i] + (z[j] - tau_out[i]) * decay
 
 
@@ -154,6 +207,20 @@ class Runtime:
             self._fo = parts["tau_f"].start
             self._decay = math.exp(-self.dt / controller.tau_filter_time)  # type: ignore[attr-defined]
         self._parts = parts
+        phi, gam = np.ascontiguousarray(self._phi), np.ascontiguousarray(self._gam)
+        keep_arrays = (work.y0, work.k, work.rec, phi, gam, np.zeros(max(self._r, 1)))
+        self._loop = keep(
+            _new_loop(
+                self.dt, work.y0, work.zdot(), work.row("tau"), self._nw, self._po, self._r, phi, gam, self._fo,
+                self._decay, keep_arrays[-1], self._obs, n,
+            ),
+            keep_arrays, self._obs,
+        )  # fmt: skip
+        self._load = _entry_point(_load_ahead, (self._loop, zero, zero, 0.0, False))
+        self._adv = _entry_point(_advance, (self._loop, zero, self._tau))
+        self._evaluate = self._evaluator(zero)
+        self._half = 0.5 * self.dt if hold == "midpoint" else 0.0
+        self._shape = (n,)
         self._t: float | None = None
 
     @classmethod
@@ -179,61 +246,74 @@ class Runtime:
             ConfigurationError: Wrong length, non-finite input, t going backwards, no reset(),
                 or no dq for a controller that needs it.
         """
-        if self._t is not None and t < self._t:
+        last = self._t
+        if not (last is None or t >= last) or not math.isfinite(t):
             raise ConfigurationError(
-                f"t = {t:g} s is before the previous step's {self._t:g} s; time must not go backwards"
+                f"t = {t!r} s is not finite or before the previous step's {last!r} s; time must not go backwards"
             )
-        q = np.asarray(q, dtype=float)
-        if q.shape != (self.n,):
-            raise ConfigurationError(f"q has shape {q.shape}, expected ({self.n},)")
+        q = np.ascontiguousarray(q, dtype=float)
+        shape = self._shape
+        if q.shape != shape:
+            raise ConfigurationError(f"q has shape {q.shape}, expected {shape}")
+        observed = False
         if dq is None:
             if not self.output_feedback:
                 raise ConfigurationError(
                     f"{self.controller.label} measures q': pass dq (only output feedback runs on q alone)"
                 )
             dq = self._dq
+            observed = True
         else:
-            dq = np.asarray(dq, dtype=float)
-            if dq.shape != (self.n,):
-                raise ConfigurationError(f"dq has shape {dq.shape}, expected ({self.n},)")
-        y0 = self.work.y0
-        t_meas = t
-        if self.hold == "midpoint":
-            # the torque held over [t, t + dt] is the law at the period's middle, q predicted
-            # half a period ahead with the velocity the controller uses (measured, or estimated)
-            observed = self.output_feedback and dq is self._dq
-            t = t + 0.5 * self.dt
-            if not _load_ahead(y0, q, dq, 0.5 * self.dt, observed, self._po, self._obs):
-                raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
-        elif not _load_ahead(y0, q, dq, 0.0, False, self._po, self._obs):
+            dq = np.ascontiguousarray(dq, dtype=float)
+            if dq.shape != shape:
+                raise ConfigurationError(f"dq has shape {dq.shape}, expected {shape}")
+        loop, load, half = self._loop, self._load, self._half
+        # midpoint: the torque held over [t, t + dt] is the law at the period's middle, q predicted
+        # half a period ahead with the velocity the controller uses (measured, or estimated)
+        if not load(loop, q, dq, half, observed and half > 0):
             raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
-        flag = self._evaluate(t, dq)
-        if flag & K.OUTSIDE_BARRIER and t != t_meas:  # the prediction left the domain: use the measurement
-            _load_ahead(y0, q, dq, 0.0, False, self._po, self._obs)
-            t = t_meas
-            flag = self._evaluate(t, dq)
-        if flag & K.OUTSIDE_BARRIER:
+        te = t + half
+        flag = self._evaluate(te)
+        if flag & _OUTSIDE and half:  # the prediction left the domain: use the measurement
+            load(loop, q, dq, 0.0, False)
+            te = t
+            flag = self._evaluate(te)
+        if flag & _OUTSIDE:
             raise ConfigurationError(
-                f"e1 at t = {t:g} s is outside the barrier's domain |e1| < b = {self.controller.bound(self.n).tolist()}"
+                f"e1 at t = {te:g} s is outside the barrier's domain |e1| < b = {self.controller.bound(self.n).tolist()}"
             )
-        work = self.work
-        _advance(
-            work.z(), work.zdot(), work.row("tau"), self.dt, self._nw, self._po, self._r, self._phi, self._gam,
-            self._fo, self._decay, self._tau, q,
-        )  # fmt: skip
-        self._t = t_meas
-        return self._tau.copy()
+        tau = self._tau
+        self._adv(loop, q, tau)
+        self._t = t
+        return tau.copy()
 
-    def _evaluate(self, t: float, dq: np.ndarray) -> int:
-        """The law at the loaded state: the stage kernel (and Pinocchio's terms if it needs them)."""
-        sysrec, law = self.system.record, self.system.law
-        flag = self._first(0, t, self.dt, sysrec, law, self._dq)
+    def _evaluator(self, zero: np.ndarray) -> Any:
+        """``evaluate(t) -> flag``: the law at the loaded state, by the stage kernel (and Pinocchio's
+        terms at that state if the controller needs them), with every argument bound once."""
+        import pinocchio as pin
+
+        first, dt, sysrec, law = self._first, self.dt, self.system.record, self.system.law
         terms = self.controller.terms
         if terms == "none":
-            return int(flag)
+            return lambda t: first(0, t, dt, sysrec, law, zero)
+        finish = self._finish
         robot = self.plant.robot
-        R, C = model_terms(terms, robot.model, robot.data, self._qp, dq, self._dal)
-        return int(flag | self._finish(0, t, self.dt, sysrec, law, R, C))
+        model, data, qp, dal = robot.model, robot.data, self._qp, self._dal
+        dqs = self.work.ys[self.n : 2 * self.n]
+        if terms == "gravity":
+            grav, no_c = pin.computeGeneralizedGravity, np.zeros((self.n, self.n))
+
+            def evaluate(t: float) -> int:
+                return first(0, t, dt, sysrec, law, zero) | finish(0, t, dt, sysrec, law, grav(model, data, qp), no_c)
+
+            return evaluate
+        rnea, cor = pin.rnea, pin.computeCoriolisMatrix
+
+        def evaluate_model(t: float) -> int:
+            flag = first(0, t, dt, sysrec, law, zero)  # forms ys: the terms are taken there
+            return flag | finish(0, t, dt, sysrec, law, rnea(model, data, qp, dqs, dal), cor(model, data, qp, dqs))
+
+        return evaluate_model
 
     # ----------------------------------------------------------------- its state
     @property

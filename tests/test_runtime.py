@@ -88,5 +88,7 @@ def test_bad_input_is_one_clear_error(paper_robot: nb.RobotModel) -> None:
     rt.step(0.1, [0.0, 0.0], [0.0, 0.0])
     with pytest.raises(nb.ConfigurationError, match="before the previous step"):
         rt.step(0.05, [0.0, 0.0], [0.0, 0.0])
+    with pytest.raises(nb.ConfigurationError, match="t = nan s is not finite"):
+        rt.step(float("nan"), [0.0, 0.0], [0.0, 0.0])
     with pytest.raises(nb.ConfigurationError, match="dt must be a finite number > 0"):
         Runtime(nb.Plant(paper_robot), nb.StateFeedback(), dt=0.0)
