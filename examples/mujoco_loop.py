@@ -38,10 +38,11 @@ def loop_table(spec: str, duration: float, controller: str = "state-feedback") -
         for name, target in (("pinocchio", HeldTorquePlant(plant)), ("mujoco", MujocoPlant(plant))):
             out = run_loop(Runtime(plant, ctrl, ref, dt=1.0 / rate), target, q0=q0, dq0=dq0, duration=duration)
             peak = float(np.max(np.abs(out["e1"]) / b)) if len(out["e1"]) else float("nan")
-            rows.append({"plant": name, "rate": f"{rate / 1e3:g} kHz", "status": out["status"], "e1_over_b": peak})
-    print(f"  {'plant':<12}{'loop':<12}{'status':<18}max |e1|/b")
+            status = out["status"] if out["status"] == "completed" else f"left b at {out['t_end']:.3f} s"
+            rows.append({"plant": name, "rate": f"{rate / 1e3:g} kHz", "status": status, "e1_over_b": peak})
+    print(f"  {'plant':<12}{'loop':<12}{'status':<20}max |e1|/b (recorded)")
     for r in rows:
-        print(f"  {r['plant']:<12}{r['rate']:<12}{r['status']:<18}{r['e1_over_b']:.4f}")
+        print(f"  {r['plant']:<12}{r['rate']:<12}{r['status']:<20}{r['e1_over_b']:.4f}")
     return rows
 
 
