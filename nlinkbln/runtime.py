@@ -26,12 +26,13 @@ from numba.experimental import structref
 
 from . import _integrate as K
 from ._checks import per_joint, positive_scalar
+from ._loop import entry_point as _entry_point
 from ._records import FLOAT, FP, INT, Record, RecordProxy, address, keep, shift
+from ._system import build_system
 from .controllers.base import Controller
 from .exceptions import ConfigurationError
 from .observer import OBSERVER_T, HighGainObserver, estimate
 from .plant import Plant
-from .simulate import _entry_point, build_system
 from .trajectory import Reference, Sinusoid
 
 __all__ = ["HeldTorquePlant", "Runtime", "run_loop"]

@@ -218,9 +218,9 @@ def test_result_file_mode_follows_the_umask(plant: nb.Plant, tmp_path: Path) -> 
 
 def test_entry_point_checks_layouts_once() -> None:
     """Issue 9.12: the raw entry point is only handed records and C-contiguous float64/int64 arrays."""
+    from nlinkbln._loop import entry_point as _entry_point
     from nlinkbln._system import build_system
     from nlinkbln.controllers.rbf_blf import rbf_stage
-    from nlinkbln.simulate import _entry_point
 
     plant, ctrl, ref = nb.Experiment.for_robot("paper-2dof", controller="state-feedback").build()
     system = build_system(plant, ctrl, ref, duration=1.0)

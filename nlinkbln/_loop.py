@@ -1,0 +1,447 @@
+"""The integration loops, written once for every controller: fixed-step RK4 and Dormand-Prince 5(4)
+with rejection at the barrier, their recorder and the compiled entry points they call.
+
+:func:`nlinkbln.simulate.simulate` builds a :class:`Loop` and a :class:`Recorder`; a loop calls the
+controller's ``kernels`` with the Pinocchio ``terms`` it declares, then ABA, at every stage.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from . import _integrate as K
+from ._numba_cache import announce_compilation
+from ._records import RecordProxy
+from ._system import System
+from .controllers.base import Controller
+from .exceptions import ConfigurationError
+from .plant import Plant
+from .result import SimulationResult
+from .trajectory import REF_EXTERNAL, Reference
+
+__all__ = ["Loop", "Recorder", "entry_point"]
+
+DIVERGENCE_Q = K.DIVERGENCE_Q
+
+
+class Recorder:
+    """Preallocated arrays for every k-th step."""
+
+    def __init__(self, m: int, n: int, nz: int, controller: Controller) -> None:
+        self.n = n
+        self.k = 0
+        self.t = np.zeros(m)
+        self.y = np.zeros((m, 2 * n))
+        self.out = np.zeros((m, len(K.OUTPUTS), n))
+        self.blocks = controller.weight_blocks(n)
+        self.wn = np.zeros((m, len(self.blocks)))
+
+    def add(self, t: float, work: K.Workspace, *, finite_only: bool = False) -> None:
+        k, n = self.k, self.n
+        y0 = work.y0
+        if finite_only and not (np.all(np.isfinite(y0[: 2 * n])) and np.all(np.isfinite(work.rec))):
+            return  # a diverged run keeps its finite samples only: no NaN in a result
+        self.t[k] = t
+        self.y[k] = y0[: 2 * n]
+        self.out[k] = work.rec
+        z = y0[2 * n :]
+        for b, (_, sl) in enumerate(self.blocks):
+            self.wn[k, b] = np.linalg.norm(z[sl])
+        self.k += 1
+
+    def result(self, **kw: Any) -> SimulationResult:
+        m, n = self.k, self.n
+        a = {name: self.out[:m, j].copy() for j, name in enumerate(K.OUTPUTS)}
+        return SimulationResult(
+            t=self.t[:m].copy(),
+            q=self.y[:m, :n].copy(),
+            dq=self.y[:m, n:].copy(),
+            qd=a["qd"],
+            dqd=a["dqd"],
+            e1=a["e1"],
+            e2=a["e2"],
+            tau=a["tau"],
+            dtau=a["dtau"],
+            fdis=a["fdis"],
+            dq_hat=a["x2"],
+            weight_norms=self.wn[:m].copy(),
+            weight_names=[name for name, _ in self.blocks],
+            **kw,
+        )
+
+
+def entry_point(kernel: Any, args: tuple[Any, ...]) -> Any:
+    """The compiled function behind a numba dispatcher, for the types of ``args``.
+
+    Calling it skips numba's per-call type and layout dispatch (about 0.2 us of the 1.4 us a
+    stage call costs), so the checks it skips are made here, once: ``args`` must be the very
+    records and arrays (or ones of the same kind as those) the loop passes, and each array must
+    be C-contiguous float64 or int64, since the entry point reads raw memory in that layout.
+    Falls back to the dispatcher if numba's internals differ.
+
+    Raises:
+        ConfigurationError: An argument is not a record, a C-contiguous float64/int64 array or a scalar.
+    """
+    from numba import typeof
+
+    for k, a in enumerate(args):
+        if isinstance(a, RecordProxy):
+            continue
+        if isinstance(a, np.ndarray):
+            if a.dtype not in (np.float64, np.int64) or not a.flags.c_contiguous:
+                raise ConfigurationError(
+                    f"argument {k} of kernel {kernel.__name__} is a {a.dtype} array with "
+                    f"{'C' if a.flags.c_contiguous else 'non-C'} layout; expected C-contiguous float64 or int64"
+                )
+        elif not isinstance(a, (int, float)):
+            raise ConfigurationError(
+                f"argument {k} of kernel {kernel.__name__} is a {type(a).__name__}, not a record, array or number"
+            )
+    sig = tuple(typeof(a) for a in args)
+    done = announce_compilation()
+    kernel.compile(sig)
+    done()
+    try:
+        return kernel.overloads[sig].entry_point
+    except (AttributeError, KeyError):  # pragma: no cover - depends on numba internals
+        return kernel
+
+
+class Loop:
+    """The integration loops, written once for every controller.
+
+    Holds the pre-bound kernel entry points and Pinocchio calls of one run; ``stage(s, t, h,
+    ddq)`` runs stage s of a step of length h from t (kernel, model terms, ABA) and returns
+    (flag, q''). The RK4 loop inlines the RBF stages (its hot path); the adaptive loop calls
+    ``stage``.
+    """
+
+    def __init__(
+        self,
+        plant: Plant,
+        controller: Controller,
+        reference: Reference,
+        system: System,
+        dt: float,
+        progress: Callable[[float, float], None] | None,
+        duration: float,
+    ) -> None:
+        robot = plant.robot
+        self.robot, self.controller, self.reference = robot, controller, reference
+        self.system = system
+        self.work = work = system.work
+        sysrec, law = system.record, system.law
+        self.dt, self.duration, self.progress = dt, duration, progress
+        self.n = n = robot.n
+        self.accepted = 0
+        self.rejected = 0
+        self.stop_unconstrained = False
+        model, data = robot.model, robot.data  # the nominal model: the law's M, C, G
+        truth = plant.true_robot  # the plant's (its inertias off by the model error, if any)
+        pmodel, pdata = truth.model, truth.data
+        self.qp = qp = work.qp
+        self.dqs = dqs = work.ys[n : 2 * n]
+        self.u = u = work.u
+        self.e1_row = work.row("e1", recorded=False)
+        self.aux_e1 = work.row("e1")
+        self.bound = controller.bound(n)
+        self.noise_dt = plant.disturbance.noise_dt if plant.disturbance.noise_std > 0 else 0.0
+        refbuf = system.external
+        external = reference.kind == REF_EXTERNAL
+        terms = controller.terms
+        aba = pin.aba
+        rnea, cor, grav = pin.rnea, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity
+        no_c = np.zeros((n, n))
+        dal = work.dalpha
+        # the arrays Pinocchio returns in the loop, checked once against the compiled signatures
+        q_pin, dq0 = qp.copy(), dqs.copy()
+        ddq0 = aba(pmodel, pdata, q_pin, dq0, u.copy())
+        R0 = rnea(model, data, q_pin, dq0, dq0)
+        C0 = cor(model, data, q_pin, dq0)
+        first = entry_point(controller.kernels[0], (0, 0.0, dt, sysrec, law, ddq0))
+        if terms != "none":
+            finish = entry_point(controller.kernels[1], (0, 0.0, dt, sysrec, law, R0, C0))
+        self.first = first
+        self.sysrec, self.law = sysrec, law
+        self.fast = not external and terms == "none"
+        FINISH = K.RK4_FINISH
+
+        def stage(s: int, t: float, h: float, ddq: np.ndarray) -> tuple[int, np.ndarray]:
+            """Stage s of the step [t, t + h]: kernel(s), the terms, ABA; (flag, q'')."""
+            if external:
+                refbuf[:] = np.array(reference(t + K.stage_c(work.record, 0 if s == FINISH else s) * h, n))
+            flag = first(s, t, h, sysrec, law, ddq)
+            if terms != "none":
+                s = 0 if s == FINISH else s
+                if terms == "gravity":
+                    flag |= finish(s, t, h, sysrec, law, grav(model, data, qp), no_c)
+                else:
+                    flag |= finish(s, t, h, sysrec, law, rnea(model, data, qp, dqs, dal), cor(model, data, qp, dqs))
+            return flag, aba(pmodel, pdata, qp, dqs, u)
+
+        self.stage = stage
+        self.aba = aba
+        self.model, self.data = pmodel, pdata  # the loops' own ABA calls integrate the true plant
+
+    # ------------------------------------------------------------ diagnostics
+    def _worst_joint(self, e1: np.ndarray) -> tuple[str, float]:
+        """(joint name, |e1|/b) of the joint closest to (or past) its bound."""
+        r = np.abs(e1) / self.bound
+        i = int(np.nanargmax(np.where(np.isfinite(r), r, np.inf)))
+        return self.robot.joint_names[i], float(r[i])
+
+    def _component_joint(self, j: int) -> str:
+        """The joint (and what) state component j belongs to."""
+        n = self.n
+        names = self.robot.joint_names
+        if j < n:
+            return f"q of joint {names[j]!r}"
+        if j < 2 * n:
+            return f"q' of joint {names[j - n]!r}"
+        i = int(self.controller.state_joints(n)[j - 2 * n])
+        return f"the controller state of joint {names[i]!r}"
+
+    def _violated_unconstrained(self) -> bool:
+        return self.stop_unconstrained and bool(np.any(np.abs(self.aux_e1) >= self.bound))
+
+    # ------------------------------------------------------------------- RK4
+    def run_rk4(self, nsteps: int, record_every: int, rec: Recorder) -> tuple[str, float, str]:
+        """Fixed-step RK4 (the hot path: one kernel and one ABA call per stage)."""
+        work, sysrec, law, dt = self.work, self.sysrec, self.law, self.dt
+        model, data, qp, dqs, u, aba = self.model, self.data, self.qp, self.dqs, self.u, self.aba
+        stage, fast, progress, duration = self.stage, self.fast, self.progress, self.duration
+        kernel: Any = self.first if fast else None
+        n = self.n
+        status, message = "completed", ""
+        t = 0.0
+        ddq = np.zeros(n)
+        # progress reports land on recorded steps, so the per-step fast path tests one condition
+        report = max(record_every, (nsteps // 100) // record_every * record_every)
+        OUT, NONF, FINISH = K.OUTSIDE_BARRIER, K.NONFINITE, K.RK4_FINISH
+        fatal = NONF | (OUT if self.controller.constrained else 0)
+        failed_stage = 0
+        try:
+            for j in range(nsteps + 1):
+                t = j * dt
+                if fast:
+                    flag = kernel(FINISH if j else 0, t, dt, sysrec, law, ddq)
+                    ddq = aba(model, data, qp, dqs, u)
+                else:
+                    flag, ddq = stage(FINISH if j else 0, t, dt, ddq)
+                recorded = j % record_every == 0 or j == nsteps or bool(flag & fatal)
+                if recorded:
+                    rec.add(t, work, finite_only=bool(flag & NONF))
+                    self.accepted = j
+                    if self._violated_unconstrained():
+                        flag |= OUT
+                        break
+                if flag & fatal or j == nsteps:
+                    break
+                if progress is not None and j % report == 0:
+                    progress(t, duration)
+                ddq_s0 = ddq
+                if fast:
+                    f1 = kernel(1, t, dt, sysrec, law, ddq)
+                    ddq = aba(model, data, qp, dqs, u)
+                    f2 = kernel(2, t, dt, sysrec, law, ddq)
+                    ddq = aba(model, data, qp, dqs, u)
+                    f3 = kernel(3, t, dt, sysrec, law, ddq)
+                    ddq = aba(model, data, qp, dqs, u)
+                else:
+                    f1, ddq = stage(1, t, dt, ddq)
+                    f2, ddq = stage(2, t, dt, ddq)
+                    f3, ddq = stage(3, t, dt, ddq)
+                inner = (f1 | f2 | f3) & fatal
+                if inner:
+                    # a stage of step j left the barrier's domain or overflowed: a numerical
+                    # failure of the step, not of the system; the run ends at the step's start
+                    failed_stage = 1 if f1 & fatal else (2 if f2 & fatal else 3)
+                    flag = inner
+                    ddq = ddq_s0
+                    for st in range(1, failed_stage + 1):  # again, to read the failing stage's e1
+                        _, ddq = stage(st, t, dt, ddq)
+                    if not recorded:
+                        rec.add(t, work)
+                    self.accepted = j
+                    break
+            if failed_stage:
+                status = "step_failed"
+                if flag & OUT:
+                    joint, ratio = self._worst_joint(self.e1_row)
+                    why = f"RK4 stage {failed_stage} put joint {joint!r} outside the barrier (|e1| = {ratio:.3g} b)"
+                else:
+                    why = f"RK4 stage {failed_stage} overflowed (non-finite or beyond the divergence limits)"
+                message = (
+                    f"the step from t = {t:.6g} s failed: {why} while the accepted state is inside; "
+                    f"use a smaller dt than {dt:g} s or the adaptive integrator"
+                )
+            elif flag & OUT:
+                joint, ratio = self._worst_joint(self.aux_e1)
+                status = "constraint_violated"
+                message = f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s"
+            elif flag & NONF:
+                status = "diverged"
+                message = (
+                    f"the state diverged (non-finite, |q| > {DIVERGENCE_Q:g} or |dq| > {K.DIVERGENCE_DQ:g}) "
+                    f"at t = {t:.6g} s"
+                )
+        except KeyboardInterrupt:
+            return self._interrupted(t, rec)
+        if progress is not None:
+            progress(min(t, duration), duration)
+        return status, t, message
+
+    def _interrupted(self, t: float, rec: Recorder) -> tuple[str, float, str]:
+        if rec.k == 0 or rec.t[rec.k - 1] != t:
+            rec.add(t, self.work, finite_only=True)
+        return "interrupted", t, f"interrupted by the user at t = {t:.6g} s"
+
+    # -------------------------------------------------------------- adaptive
+    def run_adaptive(
+        self, record_dt: float, hmax: float, rtol: float, atol: float, hmin: float, max_steps: int, rec: Recorder
+    ) -> tuple[str, float, str]:
+        """Dormand-Prince 5(4) with rejection at the barrier and steps landing on the record times."""
+        work, wrec, stage = self.work, self.work.record, self.stage
+        progress, duration = self.progress, self.duration
+        OUT, NONF = K.OUTSIDE_BARRIER, K.NONFINITE
+        bad_flags = NONF | (OUT if self.controller.constrained else 0)
+        noise = self.noise_dt
+        error, accept = K.dp_error, K.dp_accept
+        t = 0.0
+        h = min(self.dt, hmax)
+        flag, ddq0 = stage(0, 0.0, h, np.zeros(self.n))
+        rec.add(0.0, work, finite_only=bool(flag & NONF))
+        if flag & NONF:
+            return "diverged", 0.0, "the controller's output at t = 0 is not finite"
+        k_rec = 1
+        t_rec = record_dt
+        next_report = duration / 100.0
+        err_old = 1e-4
+        last_reject = False
+        status, message = "completed", ""
+        comp = 0
+        try:
+            while t < duration * (1 - 1e-12):
+                if self.accepted + self.rejected >= max_steps:
+                    rec.add(t, work)
+                    return (
+                        "step_too_small",
+                        t,
+                        (
+                            f"after {max_steps} steps the run reached only t = {t:.6g} s (mean step "
+                            f"{t / max(self.accepted, 1):.3g} s); the step is limited by {self._component_joint(comp)}: "
+                            "raise rtol/atol or look at that joint's gains, limits and inertia"
+                        ),
+                    )
+                t_break = min(t_rec, duration)
+                if noise:
+                    t_break = min(t_break, (math.floor(t / noise + 1e-9) + 1) * noise)
+                h = h_nat = min(h, hmax)
+                landing = t + h >= t_break - 1e-12 * max(1.0, t_break)
+                if landing:
+                    h = t_break - t
+                ddq = ddq0
+                fail = 0
+                for s in range(1, 7):
+                    f, ddq = stage(s, t, h, ddq)
+                    if f & bad_flags:
+                        fail = s
+                        flag = f
+                        break
+                if fail:
+                    at_floor = h <= hmin * 1.000001
+                    if fail == 6 and at_floor and not (flag & NONF):
+                        e, _ = error(h, wrec, ddq, rtol, atol)
+                        if e <= 1.0:  # an accurate step whose new state is outside: a real violation
+                            accept(wrec)
+                            t = t_break if landing else t + h
+                            self.accepted += 1
+                            rec.add(t, work)
+                            joint, ratio = self._worst_joint(self.aux_e1)
+                            return (
+                                "constraint_violated",
+                                t,
+                                f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s",
+                            )
+                    self.rejected += 1
+                    last_reject = True
+                    if at_floor:
+                        if flag & OUT:
+                            joint, ratio = self._worst_joint(self.e1_row)
+                            why = (
+                                f"every step down to {hmin:g} s puts joint {joint!r} outside the barrier "
+                                f"(|e1| = {ratio:.4g} b at a stage; the accepted state is inside): the error is being "
+                                "driven into the bound; raise b, the gains or the effort limits, or slow the reference"
+                            )
+                        else:
+                            why = f"every step down to {hmin:g} s overflows (non-finite): the closed loop is unstable"
+                        return "step_too_small", t, f"at t = {t:.6g} s {why}"
+                    h = max(0.25 * h, hmin)
+                    continue
+                err, comp = error(h, wrec, ddq, rtol, atol)
+                if err <= 1.0:
+                    flag = accept(wrec)
+                    t = t_break if landing else t + h
+                    ddq0 = ddq
+                    self.accepted += 1
+                    if flag & NONF:
+                        rec.add(t, work, finite_only=True)
+                        return (
+                            "diverged",
+                            t,
+                            (
+                                f"the state diverged (non-finite, |q| > {DIVERGENCE_Q:g} or |dq| > {K.DIVERGENCE_DQ:g}) "
+                                f"at t = {t:.6g} s"
+                            ),
+                        )
+                    if noise and landing and abs(t / noise - round(t / noise)) < 1e-9:
+                        # a new noise sample starts here: stage 0 again (first-same-as-last would
+                        # carry the last sample's slope into the new interval)
+                        _, ddq0 = stage(0, t, h, ddq0)
+                    if landing and t_break == t_rec:
+                        rec.add(t, work)
+                        k_rec += 1
+                        t_rec = k_rec * record_dt
+                        if self._violated_unconstrained():
+                            joint, ratio = self._worst_joint(self.aux_e1)
+                            return (
+                                "constraint_violated",
+                                t,
+                                (f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s"),
+                            )
+                    # Hairer's DOPRI5 PI controller: growth in [0.2, 10], none right after a rejection
+                    q = max(0.1, min(5.0, err**0.17 / err_old**0.04 / 0.9))
+                    growth = min(1.0, 1.0 / q) if last_reject else 1.0 / q
+                    err_old = max(err, 1e-4)
+                    last_reject = False
+                    h = h * growth if not landing or growth < 1.0 else max(h * growth, h_nat)
+                    if progress is not None and t >= next_report:
+                        progress(t, duration)
+                        next_report = t + duration / 100.0
+                else:
+                    self.rejected += 1
+                    last_reject = True
+                    h_new = h * max(0.2, 0.9 / err**0.17)
+                    if h_new < hmin:
+                        return (
+                            "step_too_small",
+                            t,
+                            (
+                                f"at t = {t:.6g} s the error estimate needs a step below {hmin:g} s; it is largest in "
+                                f"{self._component_joint(comp)}: raise rtol/atol ({rtol:g}/{atol:g}) or look at that "
+                                "joint's gains and limits"
+                            ),
+                        )
+                    h = h_new
+            if rec.t[rec.k - 1] != t:
+                rec.add(t, work)
+        except KeyboardInterrupt:
+            return self._interrupted(t, rec)
+        if progress is not None:
+            progress(min(t, duration), duration)
+        return status, t, message
