@@ -164,6 +164,7 @@ class Runtime:
     ) -> None:
         if not isinstance(plant, Plant) or not isinstance(controller, Controller):
             raise ConfigurationError("Runtime needs a Plant and a Controller")
+        controller.check_interface()
         if hold not in ("midpoint", "start"):
             raise ConfigurationError(f"hold must be 'midpoint' or 'start', got {hold!r}")
         self.hold = hold

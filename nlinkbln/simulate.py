@@ -57,6 +57,7 @@ def validate_run(
         raise ConfigurationError(
             f"controller must be a Controller (ModelBased, StateFeedback, ...), got {type(controller).__name__}"
         )
+    controller.check_interface()
     reference = Sinusoid.paper() if reference is None else reference
     if not isinstance(reference, Reference):
         if callable(reference):

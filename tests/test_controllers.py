@@ -280,3 +280,19 @@ def test_model_based_compensates_the_damping(prismatic_urdf) -> None:  # noqa: A
     ]
     np.testing.assert_allclose(outs[0]["tau"] - outs[1]["tau"], robot.damping * np.array(args["dq"]), atol=1e-12)
     np.testing.assert_allclose(outs[0]["ddq"], outs[1]["ddq"], atol=1e-10)  # the plant sees the same motion
+
+
+def test_a_controller_class_must_declare_its_terms_and_kernels(plant: nb.Plant) -> None:
+    @dataclasses.dataclass(frozen=True)
+    class Broken(nb.StateFeedback):
+        terms = "everything"
+
+    with pytest.raises(nb.ConfigurationError, match="Broken.terms must be one of none, gravity, rnea"):
+        nb.simulate(plant, Broken(), duration=0.01)
+
+    @dataclasses.dataclass(frozen=True)
+    class Short(nb.ModelBased):
+        kernels = (nb.ModelBased.kernels[0],)
+
+    with pytest.raises(nb.ConfigurationError, match=r"Short.kernels must be a tuple of 2"):
+        nb.simulate(plant, Short(), duration=0.01)

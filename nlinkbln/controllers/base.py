@@ -99,6 +99,23 @@ class Controller:
         """Named slices of z that hold network weights (for the weight-norm plots)."""
         return []
 
+    def check_interface(self) -> None:
+        """Refuse a controller class whose ``terms`` or ``kernels`` do not follow the interface.
+
+        Raises:
+            ConfigurationError: naming the class and what is wrong.
+        """
+        name = type(self).__name__
+        terms = getattr(self, "terms", None)
+        kernels = getattr(self, "kernels", None)
+        if terms not in TERMS:
+            raise ConfigurationError(f"{name}.terms must be one of {', '.join(TERMS)}, got {terms!r}")
+        want = 1 if terms == "none" else 2
+        if not isinstance(kernels, tuple) or len(kernels) != want or not all(callable(k) for k in kernels):
+            raise ConfigurationError(
+                f"{name}.kernels must be a tuple of {want} compiled kernel(s) for terms = {terms!r}, got {kernels!r}"
+            )
+
     def fastest_mode(self) -> tuple[float, str]:
         """(rate [1/s], what): the fastest mode of the controller's own dynamics, which bounds a
         stable integration step; (0, "") when it has none to speak of."""
