@@ -17,7 +17,7 @@ import numpy as np
 
 from ._checks import positive_scalar
 from ._serial import from_plain, to_plain
-from .barrier import LogBarrier, Quadratic
+from .barriers import LogBarrier, Quadratic
 from .controllers import CONTROLLERS, ModelBased, OutputFeedback, PDGravity, StateFeedback
 from .controllers.base import Controller
 from .deadzone import Deadzone, LinearDeadzone, NonlinearDeadzone

@@ -46,7 +46,7 @@ class Controller:
     once against this interface and name no concrete controller.
 
     The unconstrained variant of a controller is the same class with a
-    :class:`~nlinkbln.barrier.Quadratic` barrier: see :meth:`unconstrained`.
+    :class:`~nlinkbln.barriers.Quadratic` barrier: see :meth:`unconstrained`.
     """
 
     terms: ClassVar[str]

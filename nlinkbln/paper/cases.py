@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .._serial import to_plain
-from ..barrier import LogBarrier, Quadratic
+from ..barriers import LogBarrier, Quadratic
 from ..controllers import ModelBased, OutputFeedback, StateFeedback
 from ..controllers.base import Controller
 from ..deadzone import NonlinearDeadzone
