@@ -222,6 +222,8 @@ class Runtime:
         self._adv = _entry_point(_advance, (self._loop, zero, self._tau))
         self._evaluate = self._evaluator(zero)
         self._half = 0.5 * self.dt if hold == "midpoint" else 0.0
+        self._stateless = self.nz == 0
+        self._tau_row = work.row("tau")
         self._shape = (n,)
         self._t: float | None = None
 
@@ -284,9 +286,11 @@ class Runtime:
             raise ConfigurationError(
                 f"e1 at t = {te:g} s is outside the barrier's domain |e1| < b = {self.controller.bound(self.n).tolist()}"
             )
+        self._t = t
+        if self._stateless:  # nothing to advance (model-based, PD): the law's torque as it is
+            return self._tau_row.copy()
         tau = self._tau
         self._adv(loop, q, tau)
-        self._t = t
         return tau.copy()
 
     def _evaluator(self, zero: np.ndarray) -> Any:
