@@ -187,11 +187,10 @@ def evaluate(
     if reference.kind == REF_EXTERNAL:
         system.external[:] = np.array(reference(float(t), n))
     robot = plant.robot
+    controller.check_interface()
     kernels = controller.kernels
-    if controller.terms == "none":
-        flag = kernels[0](0, float(t), 1e-4, system.record, system.law, np.zeros(n))
-    else:
-        flag = kernels[0](0, float(t), 1e-4, system.record, system.law, np.zeros(n))
+    flag = kernels[0](0, float(t), 1e-4, system.record, system.law, np.zeros(n))  # the stage, or its first part
+    if controller.terms != "none":
         R, C = model_terms(controller.terms, robot.model, robot.data, work.qp, dq, work.dalpha)
         flag |= kernels[1](0, float(t), 1e-4, system.record, system.law, R, C)
     if flag & K.OUTSIDE_BARRIER:
