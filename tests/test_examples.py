@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
@@ -13,6 +14,7 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 def _load(name: str):  # noqa: ANN202
     spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # dataclasses and numba look the module up by name
     spec.loader.exec_module(mod)
     return mod
 
@@ -47,3 +49,26 @@ def test_mujoco_loop(capsys: pytest.CaptureFixture[str]) -> None:
     assert [r["plant"] for r in rows] == ["simulate()", "pinocchio", "mujoco", "pinocchio", "mujoco"]
     assert all(r["status"] == "completed" and r["e1_over_b"] < 1 for r in rows)
     assert "dynamics agreement" in capsys.readouterr().out
+
+
+def test_custom_controller_runs_unchanged_in_the_loops(capsys: pytest.CaptureFixture[str]) -> None:
+    """A controller written outside the package (record, kernel, class) in simulate, evaluate, Runtime."""
+    import numpy as np
+
+    import nlinkbln as nb
+    from nlinkbln.runtime import Runtime
+
+    mod = _load("custom_controller")
+    peaks = mod.main(["--duration", "0.5"])
+    assert peaks["barrier-pd (log)"] < 0.5 * peaks["pd + gravity"]
+    plant = nb.Plant(nb.load_robot("paper-2dof"), deadzone=nb.NoDeadzone(), disturbance=nb.Disturbance.none())
+    ctrl = mod.BarrierPD(kp=400.0, kd=40.0, barrier=nb.LogBarrier(0.005))
+    q, dq = np.array([0.001, -0.002]), np.array([0.1, 0.0])
+    out = nb.evaluate(plant, ctrl, t=0.0, q=q, dq=dq)
+    qd, dqd, _ = nb.Sinusoid.paper()(0.0, 2)
+    e1 = q - qd
+    expected = plant.robot.gravity(q) - 400.0 * e1 - 40.0 * (dq - dqd) - e1 / (0.005**2 - e1**2)
+    np.testing.assert_allclose(out["tau"], expected, rtol=1e-12)
+    rt = Runtime(plant, ctrl, dt=1e-3, hold="start")
+    rt.reset(q, dq)
+    np.testing.assert_allclose(rt.step(0.0, q, dq), expected, rtol=1e-12)
