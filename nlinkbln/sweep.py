@@ -3,8 +3,9 @@
 ``nlinkbln sweep`` and :func:`sweep`. A sweep is a base :class:`~nlinkbln.experiment.Experiment`
 plus axes over its fields by dotted path (``controller.k1``, ``controller.barrier.b``,
 ``duration``, ``model_error`` and ``model_error_seed`` for the plant's inertia error, ...),
-with two special axes: ``robot`` (each robot gets its own defaults, then the
-other axes apply) and ``controller`` (the kind: ``state-feedback``, ...). ``seeds = N`` repeats
+with three special axes: ``robot`` (each robot gets its own defaults, then the
+other axes apply), ``controller`` (the kind: ``state-feedback``, ...) and ``barrier`` (a name of
+:data:`~nlinkbln.barriers.BARRIERS`, applied by :meth:`~nlinkbln.experiment.Experiment.with_barrier`). ``seeds = N`` repeats
 every point with disturbance-noise seeds 0..N-1. Points run in a local process pool; each point
 writes ``DIR/points/<key>/result.npz`` and ``summary.json``, and a point whose key (its whole
 configuration and the package's source hash) is already done is not run again, so an
@@ -164,8 +165,13 @@ def _point_plain(base: dict[str, Any], values: dict[str, Any], seed: int | None,
         except NlinkblnError as exc:
             raise ConfigurationError(f"point ({label}): {exc}") from None
         plain["duration"] = base.get("duration", plain["duration"])
+    if "barrier" in values:
+        try:
+            plain = Experiment.from_plain(plain).with_barrier(str(values["barrier"])).to_plain()
+        except NlinkblnError as exc:
+            raise ConfigurationError(f"point ({label}): {exc}") from None
     for path, value in values.items():
-        if path in ("robot", "controller"):
+        if path in ("robot", "controller", "barrier"):
             continue
         _set(plain, path, value, label)
     if seed is not None:

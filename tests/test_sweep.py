@@ -166,3 +166,16 @@ def test_random_axes_are_seeded_and_log_uniform(tmp_path: Path) -> None:
     noisy = dict(base, disturbance={**base["disturbance"], "noise_std": 0.5})
     rows = sweep(Sweep(base=noisy, grid={"controller.k1": [2, 5]}, seeds=2), tmp_path, jobs=2)
     assert len(rows) == 4 and (tmp_path / "seeds.png").stat().st_size > 1000 and (tmp_path / "status.png").is_file()
+
+
+def test_barrier_is_a_special_axis(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    base = nb.Experiment.for_robot("paper-2dof").to_plain()
+    base["duration"] = 0.05
+    s = Sweep(base=base, grid={"barrier": ["log", "tan", "quadratic"], "controller.barrier.b": [0.01]})
+    pts = s.points()
+    assert [p["experiment"]["controller"]["barrier"]["type"] for p in pts] == ["LogBarrier", "TanBarrier", "Quadratic"]
+    assert all(p["experiment"]["controller"]["barrier"]["b"] == 0.01 for p in pts)  # later axes apply after
+    # tan keeps the log barrier's small-error action: kappa = 1 / b^2 of the paper's b = 0.005
+    assert pts[1]["experiment"]["controller"]["barrier"]["weight"] == pytest.approx(1 / 0.005**2)
+    code = main(["sweep", "--grid", "barrier=log,nope", "--out", str(tmp_path / "s"), "--quiet"])
+    assert code == 2 and "point (barrier=nope): unknown barrier 'nope'" in capsys.readouterr().err
