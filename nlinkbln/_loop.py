@@ -24,7 +24,7 @@ from .plant import Plant
 from .result import SimulationResult
 from .trajectory import REF_EXTERNAL, Reference
 
-__all__ = ["Loop", "Recorder", "entry_point"]
+__all__ = ["Loop", "Recorder", "bind_law", "entry_point"]
 
 DIVERGENCE_Q = K.DIVERGENCE_Q
 
@@ -112,6 +112,51 @@ def entry_point(kernel: Any, args: tuple[Any, ...]) -> Any:
         return kernel
 
 
+def bind_law(controller: Controller, robot: Any, system: System, dt: float) -> tuple[Any, Any]:
+    """``(law, first)``: ``law(s, t, h, ddq_prev) -> flag`` runs stage s of the controller on the
+    system's state (its first kernel; for a controller with ``terms``, Pinocchio's terms of the
+    nominal ``robot`` at the stage's state, then its finish kernel), ``first`` the first kernel's
+    entry point. The one place a controller's declared terms are evaluated: the integration loops,
+    :class:`~nlinkbln.runtime.Runtime` and :func:`~nlinkbln.simulate.evaluate` call it.
+    """
+    work = system.work
+    sysrec, law_rec = system.record, system.law
+    n = robot.n
+    model, data = robot.model, robot.data
+    qp, dqs, dal = work.qp, work.ys[n : 2 * n], work.dalpha
+    rnea, cor, grav = pin.rnea, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity
+    # the arrays Pinocchio returns, checked once against the compiled signatures
+    q_pin, dq0 = qp.copy(), dqs.copy()
+    first = entry_point(controller.kernels[0], (0, 0.0, dt, sysrec, law_rec, pin.aba(model, data, q_pin, dq0, dq0)))
+    terms = controller.terms
+    if terms == "none":
+
+        def law_alone(s: int, t: float, h: float, ddq: np.ndarray) -> int:
+            return first(s, t, h, sysrec, law_rec, ddq)
+
+        return law_alone, first
+    finish = entry_point(
+        controller.kernels[1],
+        (0, 0.0, dt, sysrec, law_rec, rnea(model, data, q_pin, dq0, dq0), cor(model, data, q_pin, dq0)),
+    )
+    FINISH = K.RK4_FINISH
+    if terms == "gravity":
+        no_c = np.zeros((n, n))
+
+        def law_gravity(s: int, t: float, h: float, ddq: np.ndarray) -> int:
+            flag = first(s, t, h, sysrec, law_rec, ddq)
+            return flag | finish(0 if s == FINISH else s, t, h, sysrec, law_rec, grav(model, data, qp), no_c)
+
+        return law_gravity, first
+
+    def law_model(s: int, t: float, h: float, ddq: np.ndarray) -> int:
+        flag = first(s, t, h, sysrec, law_rec, ddq)  # forms the stage's state: the terms are taken there
+        R, C = rnea(model, data, qp, dqs, dal), cor(model, data, qp, dqs)
+        return flag | finish(0 if s == FINISH else s, t, h, sysrec, law_rec, R, C)
+
+    return law_model, first
+
+
 class Loop:
     """The integration loops, written once for every controller.
 
@@ -141,7 +186,6 @@ class Loop:
         self.accepted = 0
         self.rejected = 0
         self.stop_unconstrained = False
-        model, data = robot.model, robot.data  # the nominal model: the law's M, C, G
         truth = plant.true_robot  # the plant's (its inertias off by the model error, if any)
         pmodel, pdata = truth.model, truth.data
         self.qp = qp = work.qp
@@ -153,35 +197,20 @@ class Loop:
         self.noise_dt = plant.disturbance.noise_dt if plant.disturbance.noise_std > 0 else 0.0
         refbuf = system.external
         external = reference.kind == REF_EXTERNAL
-        terms = controller.terms
         aba = pin.aba
-        rnea, cor, grav = pin.rnea, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity
-        no_c = np.zeros((n, n))
-        dal = work.dalpha
-        # the arrays Pinocchio returns in the loop, checked once against the compiled signatures
-        q_pin, dq0 = qp.copy(), dqs.copy()
-        ddq0 = aba(pmodel, pdata, q_pin, dq0, u.copy())
-        R0 = rnea(model, data, q_pin, dq0, dq0)
-        C0 = cor(model, data, q_pin, dq0)
-        first = entry_point(controller.kernels[0], (0, 0.0, dt, sysrec, law, ddq0))
-        if terms != "none":
-            finish = entry_point(controller.kernels[1], (0, 0.0, dt, sysrec, law, R0, C0))
-        self.first = first
+        law_call, self.first = bind_law(controller, robot, system, dt)
         self.sysrec, self.law = sysrec, law
-        self.fast = not external and terms == "none"
+        self.fast = not external and controller.terms == "none"
         FINISH = K.RK4_FINISH
 
+        first, alone = self.first, controller.terms == "none"
+
         def stage(s: int, t: float, h: float, ddq: np.ndarray) -> tuple[int, np.ndarray]:
-            """Stage s of the step [t, t + h]: kernel(s), the terms, ABA; (flag, q'')."""
+            """Stage s of the step [t, t + h]: the law (kernels and terms), ABA; (flag, q'')."""
             if external:
                 refbuf[:] = np.array(reference(t + K.stage_c(work.record, 0 if s == FINISH else s) * h, n))
-            flag = first(s, t, h, sysrec, law, ddq)
-            if terms != "none":
-                s = 0 if s == FINISH else s
-                if terms == "gravity":
-                    flag |= finish(s, t, h, sysrec, law, grav(model, data, qp), no_c)
-                else:
-                    flag |= finish(s, t, h, sysrec, law, rnea(model, data, qp, dqs, dal), cor(model, data, qp, dqs))
+            # a law without terms is its kernel: called directly on this hot path (one frame less)
+            flag = first(s, t, h, sysrec, law, ddq) if alone else law_call(s, t, h, ddq)
             return flag, aba(pmodel, pdata, qp, dqs, u)
 
         self.stage = stage

@@ -195,8 +195,9 @@ class HighGainObserver:
             p[:, 1] = self.eps * per_joint("observer dq0_estimate", self.dq0_estimate, q.size)
         return p
 
-    def exact_step(self, pi: Any, x1_start: Any, x1_end: Any, dt: float) -> np.ndarray:
-        """pi after dt with x1 linear between x1_start and x1_end: exact, any dt > 0."""
+    def step_maps(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Phi, G0, G1) of one joint's exact step over dt: pi(dt) = Phi pi + G0 x1_start +
+        G1 (x1_end - x1_start) for x1 linear over the step (G0 alone: x1 held)."""
         dt = positive_scalar("dt", dt)
         A, B = self.matrices()
         r = self.order
@@ -206,7 +207,11 @@ class HighGainObserver:
         Z[:r, r] = B * dt
         Z[r, r + 1] = 1.0
         E = _expm(Z)
-        Phi, G0, G1 = E[:r, :r], E[:r, r], E[:r, r + 1]
+        return E[:r, :r].copy(), E[:r, r].copy(), E[:r, r + 1].copy()
+
+    def exact_step(self, pi: Any, x1_start: Any, x1_end: Any, dt: float) -> np.ndarray:
+        """pi after dt with x1 linear between x1_start and x1_end: exact, any dt > 0."""
+        Phi, G0, G1 = self.step_maps(dt)
         p = np.asarray(pi, dtype=float)
         u0 = np.asarray(x1_start, dtype=float)
         du = np.asarray(x1_end, dtype=float) - u0

@@ -26,6 +26,7 @@ from numba.experimental import structref
 
 from . import _integrate as K
 from ._checks import per_joint, positive_scalar
+from ._loop import bind_law
 from ._loop import entry_point as _entry_point
 from ._records import FLOAT, FP, INT, Record, RecordProxy, address, keep, shift
 from ._system import build_system
@@ -177,50 +178,33 @@ class Runtime:
         self.work = work = self.system.work
         self.nz = controller.state_size(n)
         self._tau = np.zeros(n)
-        self._qp = work.qp
-        self._dal = work.dalpha
         self._dq = np.zeros(n)
-        zero = np.zeros(n)
-        sysrec, law = self.system.record, self.system.law
-        self._first = _entry_point(controller.kernels[0], (0, 0.0, self.dt, sysrec, law, zero))
-        if controller.terms != "none":
-            self._finish = _entry_point(controller.kernels[1], (0, 0.0, self.dt, sysrec, law, zero, np.zeros((n, n))))
+        self._zero = zero = np.zeros(n)
+        self._law, _ = bind_law(controller, robot, self.system, self.dt)
         # the parts of z and their discrete maps (see Controller.state_parts)
         parts = controller.state_parts(n)
-        self._nw = sum(sl.stop - sl.start for name, sl in parts.items() if name in ("W", "W_tau"))
-        self._po, self._r = 0, 0
-        self._phi, self._gam = np.zeros((1, 1)), np.zeros(1)
+        nw = sum(sl.stop - sl.start for name, sl in parts.items() if name in ("W", "W_tau"))
         self.output_feedback = "pi" in parts
-        if self.output_feedback:
-            obs = controller.observer  # type: ignore[attr-defined]
-            A, B = obs.matrices()
-            from .observer import _expm
-
-            r = obs.order
-            Z = np.zeros((r + 1, r + 1))
-            Z[:r, :r], Z[:r, r] = A * self.dt, B * self.dt
-            E = _expm(Z)
-            self._phi, self._gam, self._r = E[:r, :r].copy(), E[:r, r].copy(), r
-            self._po = parts["pi"].start
-        # the observer's record (a placeholder without one): the estimate is its kernel's
-        self._obs = (controller.observer if self.output_feedback else HighGainObserver()).record(n)  # type: ignore[attr-defined]
-        self._fo, self._decay = -1, 0.0
+        obs = controller.observer if self.output_feedback else HighGainObserver()  # type: ignore[attr-defined]
+        po, r = (parts["pi"].start, obs.order) if self.output_feedback else (0, 0)
+        # the observer, linear in its own state, exactly over the period with q held
+        phi, gam, _ = obs.step_maps(self.dt) if r else (np.zeros((1, 1)), np.zeros(1), None)
+        fo, decay = -1, 0.0
         if "tau_f" in parts:
-            self._fo = parts["tau_f"].start
-            self._decay = math.exp(-self.dt / controller.tau_filter_time)  # type: ignore[attr-defined]
+            fo = parts["tau_f"].start
+            decay = math.exp(-self.dt / controller.tau_filter_time)  # type: ignore[attr-defined]
         self._parts = parts
-        phi, gam = np.ascontiguousarray(self._phi), np.ascontiguousarray(self._gam)
-        keep_arrays = (work.y0, work.k, work.rec, phi, gam, np.zeros(max(self._r, 1)))
+        self._obs = obs.record(n)  # its estimate is the observer's kernel (a placeholder without one)
+        keep_arrays = (work.y0, work.k, work.rec, phi, gam, np.zeros(max(r, 1)))
         self._loop = keep(
             _new_loop(
-                self.dt, work.y0, work.zdot(), work.row("tau"), self._nw, self._po, self._r, phi, gam, self._fo,
-                self._decay, keep_arrays[-1], self._obs, n,
+                self.dt, work.y0, work.zdot(), work.row("tau"), nw, po, r, phi, gam, fo, decay, keep_arrays[-1],
+                self._obs, n,
             ),
             keep_arrays, self._obs,
         )  # fmt: skip
         self._load = _entry_point(_load_ahead, (self._loop, zero, zero, 0.0, False))
         self._adv = _entry_point(_advance, (self._loop, zero, self._tau))
-        self._evaluate = self._evaluator(zero)
         self._half = 0.5 * self.dt if hold == "midpoint" else 0.0
         self._stateless = self.nz == 0
         self._tau_row = work.row("tau")
@@ -277,11 +261,12 @@ class Runtime:
         if not load(loop, q, dq, half, observed and half > 0):
             raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
         te = t + half
-        flag = self._evaluate(te)
+        law, dt, zero = self._law, self.dt, self._zero
+        flag = law(0, te, dt, zero)
         if flag & _OUTSIDE and half:  # the prediction left the domain: use the measurement
             load(loop, q, dq, 0.0, False)
             te = t
-            flag = self._evaluate(te)
+            flag = law(0, te, dt, zero)
         if flag & _OUTSIDE:
             raise ConfigurationError(
                 f"e1 at t = {te:g} s is outside the barrier's domain |e1| < b = {self.controller.bound(self.n).tolist()}"
@@ -292,34 +277,6 @@ class Runtime:
         tau = self._tau
         self._adv(loop, q, tau)
         return tau.copy()
-
-    def _evaluator(self, zero: np.ndarray) -> Any:
-        """``evaluate(t) -> flag``: the law at the loaded state, by the stage kernel (and Pinocchio's
-        terms at that state if the controller needs them), with every argument bound once."""
-        import pinocchio as pin
-
-        first, dt, sysrec, law = self._first, self.dt, self.system.record, self.system.law
-        terms = self.controller.terms
-        if terms == "none":
-            return lambda t: first(0, t, dt, sysrec, law, zero)
-        finish = self._finish
-        robot = self.plant.robot
-        model, data, qp, dal = robot.model, robot.data, self._qp, self._dal
-        dqs = self.work.ys[self.n : 2 * self.n]
-        if terms == "gravity":
-            grav, no_c = pin.computeGeneralizedGravity, np.zeros((self.n, self.n))
-
-            def evaluate(t: float) -> int:
-                return first(0, t, dt, sysrec, law, zero) | finish(0, t, dt, sysrec, law, grav(model, data, qp), no_c)
-
-            return evaluate
-        rnea, cor = pin.rnea, pin.computeCoriolisMatrix
-
-        def evaluate_model(t: float) -> int:
-            flag = first(0, t, dt, sysrec, law, zero)  # forms ys: the terms are taken there
-            return flag | finish(0, t, dt, sysrec, law, rnea(model, data, qp, dqs, dal), cor(model, data, qp, dqs))
-
-        return evaluate_model
 
     # ----------------------------------------------------------------- its state
     @property

@@ -13,7 +13,7 @@ import pinocchio as pin
 
 from . import _integrate as K
 from ._checks import per_joint, positive_scalar
-from ._loop import Loop, Recorder
+from ._loop import Loop, Recorder, bind_law
 from ._serial import to_plain
 from ._system import build_system
 from .controllers.base import Controller, GainWarning
@@ -22,7 +22,7 @@ from .plant import Plant
 from .result import SimulationResult, package_versions
 from .trajectory import REF_EXTERNAL, FunctionReference, Quintic, Reference, Sinusoid
 
-__all__ = ["INTEGRATORS", "build_system", "evaluate", "max_step", "model_terms", "simulate", "validate_run"]
+__all__ = ["INTEGRATORS", "build_system", "evaluate", "max_step", "simulate", "validate_run"]
 
 DIVERGENCE_Q = K.DIVERGENCE_Q
 #: The integrators of :func:`simulate`.
@@ -109,17 +109,6 @@ def validate_run(
     return reference, duration, dt, q0, dq0, record_every
 
 
-def model_terms(terms: str, model: Any, data: Any, qp: np.ndarray, dq: np.ndarray, dal: np.ndarray) -> tuple:
-    """(R, C) that a controller's ``finish`` kernel takes, for its ``terms``: "gravity" gets
-    (G(q), 0), "rnea+coriolis" (RNEA(q, q', alpha') = M alpha' + C q' + G, the Coriolis matrix).
-
-    The integration loop binds the same Pinocchio calls inline (it is the hot path).
-    """
-    if terms == "gravity":
-        return pin.computeGeneralizedGravity(model, data, qp), np.zeros((dq.size, dq.size))
-    return pin.rnea(model, data, qp, dq, dal), pin.computeCoriolisMatrix(model, data, qp, dq)
-
-
 def _check_feasible(plant: Plant, reference: Reference, q0: np.ndarray, duration: float) -> None:
     """Refuse a run whose start pose and reference need more torque than a joint's effort limit.
 
@@ -188,11 +177,8 @@ def evaluate(
         system.external[:] = np.array(reference(float(t), n))
     robot = plant.robot
     controller.check_interface()
-    kernels = controller.kernels
-    flag = kernels[0](0, float(t), 1e-4, system.record, system.law, np.zeros(n))  # the stage, or its first part
-    if controller.terms != "none":
-        R, C = model_terms(controller.terms, robot.model, robot.data, work.qp, dq, work.dalpha)
-        flag |= kernels[1](0, float(t), 1e-4, system.record, system.law, R, C)
+    law, _ = bind_law(controller, robot, system, 1e-4)
+    flag = law(0, float(t), 1e-4, np.zeros(n))
     if flag & K.OUTSIDE_BARRIER:
         e1 = q - reference(float(t), n)[0]
         raise ConfigurationError(
