@@ -6,9 +6,9 @@ Run: python examples/custom_controller.py [--duration 2] [--barrier log|tan]. Th
 
 PD + gravity (the package's baseline) plus the barrier's term, so the bound holds. The file shows
 the whole extension interface of :class:`nlinkbln.Controller`: a record type for the law (its
-fields by name; ``k1`` and ``barrier`` are read by the shared ``prepare`` kernel), a cached
-constructor, the ``finish`` kernel, and a frozen dataclass declaring ``terms = "gravity"`` and
-``kernels``. ``simulate``, ``evaluate`` and ``Runtime`` run it unchanged.
+fields by name; ``k1`` and ``barrier`` are read by the package's ``prepare_stage``), a cached
+constructor, the ``prepare`` and ``finish`` kernels (compiled in this module), and a frozen
+dataclass declaring ``terms = "gravity"`` and ``kernels``. ``simulate``, ``evaluate`` and ``Runtime`` run it unchanged.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import nlinkbln as nb
 from nlinkbln._integrate import stage_c
 from nlinkbln._records import FP, Record, RecordProxy, address, c_array, keep, shift
 from nlinkbln.barriers.base import BARRIER_T
-from nlinkbln.controllers.common import prepare
+from nlinkbln.controllers.common import prepare_stage
 from nlinkbln.plant import plant_input
 
 
@@ -47,6 +47,13 @@ def _new_law(k1, kp, kd, barrier):
     r = structref.new(LAW_T)
     r.k1, r.kp, r.kd, r.barrier = address(k1), address(kp), address(kd), barrier
     return r
+
+
+@njit(cache=True)
+def barrier_pd_prepare(s, t, h, sys, law, ddq_prev):
+    """The package's stage preparation (state, errors, alpha'), compiled here for this law's record
+    (the package's cached ``prepare`` must not hold a type other processes cannot import)."""
+    return prepare_stage(s, t, h, sys, law, ddq_prev)
 
 
 @njit(cache=True)
@@ -82,7 +89,7 @@ class BarrierPD(nb.Controller):
     barrier: Any = field(default_factory=nb.LogBarrier)
 
     terms: ClassVar[str] = "gravity"
-    kernels: ClassVar[tuple[Any, ...]] = (prepare, barrier_pd_finish)
+    kernels: ClassVar[tuple[Any, ...]] = (barrier_pd_prepare, barrier_pd_finish)
     label: ClassVar[str] = "barrier-pd"
 
     def law(self, plant: Any) -> BarrierPDLaw:

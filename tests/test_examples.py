@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import subprocess
 import sys
 from pathlib import Path
 
@@ -72,3 +73,13 @@ def test_custom_controller_runs_unchanged_in_the_loops(capsys: pytest.CaptureFix
     rt = Runtime(plant, ctrl, dt=1e-3, hold="start")
     rt.reset(q, dq)
     np.testing.assert_allclose(rt.step(0.0, q, dq), expected, rtol=1e-12)
+    # the package's cached kernels hold no type of that module: a process that cannot import it
+    # still loads them (the model-based and PD laws share the package's prepare kernel)
+    code = (
+        "import nlinkbln as nb\n"
+        "p = nb.Plant(nb.load_robot('paper-2dof'))\n"
+        "for c in (nb.ModelBased(), nb.PDGravity()):\n"
+        "    assert nb.simulate(p, c, duration=0.01, integrator='rk4').status == 'completed'\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=EXAMPLES.parent.parent)
+    assert done.returncode == 0, done.stderr[-2000:]

@@ -43,7 +43,10 @@ class Controller:
     * ``state_size``, ``initial_state``, ``state_joints``, ``weight_blocks`` for z.
 
     The loops of :mod:`nlinkbln.simulate` and :class:`~nlinkbln.runtime.Runtime` are written
-    once against this interface and name no concrete controller.
+    once against this interface and name no concrete controller. A controller defined outside
+    the package compiles its kernels in its own module (they may call the package's inlined
+    pieces, such as :func:`~nlinkbln.controllers.common.prepare_stage`): the package's cached
+    kernels must not be specialised on a record type another process could not import.
 
     The unconstrained variant of a controller is the same class with a
     :class:`~nlinkbln.barriers.Quadratic` barrier: see :meth:`unconstrained`.

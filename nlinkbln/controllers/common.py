@@ -9,7 +9,7 @@ from .._records import shift
 from ..barriers.kernels import barrier_term
 from ..trajectory import reference
 
-__all__ = ["errors", "prepare"]
+__all__ = ["errors", "prepare", "prepare_stage"]
 
 
 @njit(cache=True, inline="always")
@@ -37,12 +37,14 @@ def errors(work, ref, law, t, q, x2):
     return flag
 
 
-@njit(cache=True)
-def prepare(s, t, h, sys, law, ddq_prev):
+@njit(cache=True, inline="always")
+def prepare_stage(s, t, h, sys, law, ddq_prev):
     """Stage state, errors and alpha' before Pinocchio's model terms (controllers that need them).
 
     ``s`` is the stage (RK4: 0-3, Dormand-Prince: 0-6), or RK4_FINISH for "finish the previous
-    RK4 step with ``ddq_prev``, then stage 0 at t". Returns a flag.
+    RK4 step with ``ddq_prev``, then stage 0 at t". Returns a flag. Inlined: a controller defined
+    outside the package wraps it in a kernel of its own module (see ``examples/custom_controller.py``),
+    so that the package's cached kernels are never compiled for a type the package cannot import.
     """
     work = sys.work
     flag, s = begin_stage(s, h, work, sys.plant, ddq_prev)
@@ -52,3 +54,9 @@ def prepare(s, t, h, sys, law, ddq_prev):
         x2[i] = ys[n + i]
     flag |= errors(work, sys.ref, law, t + stage_c(work, s) * h, ys, shift(ys, n))
     return flag
+
+
+@njit(cache=True)
+def prepare(s, t, h, sys, law, ddq_prev):
+    """:func:`prepare_stage` as a kernel, for the package's controllers (model-based, PD)."""
+    return prepare_stage(s, t, h, sys, law, ddq_prev)
