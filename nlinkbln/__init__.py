@@ -21,19 +21,28 @@ from .controllers import (
 )
 from .deadzone import Deadzone, LinearDeadzone, NoDeadzone, NonlinearDeadzone
 from .disturbance import Disturbance
-from .exceptions import ConfigurationError, NlinkblnError, ResultFileError, RobotModelError
+from .exceptions import (
+    BoundExceeded,
+    ConfigurationError,
+    MeasurementError,
+    NlinkblnError,
+    ResultFileError,
+    RobotModelError,
+)
 from .experiment import Experiment
 from .observer import HighGainObserver
 from .plant import Plant
 from .rbf import RBFNetwork
 from .result import SimulationResult
 from .robot import RobotModel, load_robot
+from .runtime import Runtime
 from .simulate import evaluate, simulate, validate_run
 from .trajectory import FunctionReference, Quintic, Reference, Sinusoid
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "BoundExceeded",
     "ConfigurationError",
     "Controller",
     "Deadzone",
@@ -44,6 +53,7 @@ __all__ = [
     "HighGainObserver",
     "LinearDeadzone",
     "LogBarrier",
+    "MeasurementError",
     "ModelBased",
     "NlinkblnError",
     "NoDeadzone",
@@ -58,6 +68,7 @@ __all__ = [
     "ResultFileError",
     "RobotModelError",
     "RobotModel",
+    "Runtime",
     "SimulationResult",
     "Sinusoid",
     "StateFeedback",

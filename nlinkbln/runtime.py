@@ -31,10 +31,10 @@ from ._loop import entry_point as _entry_point
 from ._records import FLOAT, FP, INT, Record, RecordProxy, address, keep, shift
 from ._system import build_system
 from .controllers.base import Controller
-from .exceptions import ConfigurationError
+from .exceptions import BoundExceeded, ConfigurationError, MeasurementError
 from .observer import OBSERVER_T, HighGainObserver, estimate
 from .plant import Plant
-from .trajectory import Reference, Sinusoid
+from .trajectory import REF_EXTERNAL, Reference, Sinusoid
 
 __all__ = ["HeldTorquePlant", "Runtime", "run_loop"]
 
@@ -67,13 +67,14 @@ LOOP_T = LoopType(
         ("fo", INT),  # where tau_f starts in z (-1: none)
         ("decay", FLOAT),  # exp(-dt / T_f)
         ("scratch", FP),  # (r,)
+        ("tau_hold", FP),  # the workspace's held torque: X_tau's "previous-step" input at the next period
         ("observer", OBSERVER_T),
     ]
 )
 
 
 @njit(cache=True)
-def _new_loop(dt, y0, zd, tau, nw, po, r, phi, gam, fo, decay, scratch, observer, n):
+def _new_loop(dt, y0, zd, tau, nw, po, r, phi, gam, fo, decay, scratch, tau_hold, observer, n):
     rec = structref.new(LOOP_T)
     rec.n, rec.dt, rec.y0, rec.z, rec.zd, rec.tau = (
         n,
@@ -85,6 +86,7 @@ def _new_loop(dt, y0, zd, tau, nw, po, r, phi, gam, fo, decay, scratch, observer
     )
     rec.nw, rec.po, rec.r, rec.phi, rec.gam = nw, po, r, address(phi), address(gam)
     rec.fo, rec.decay, rec.scratch, rec.observer = fo, decay, address(scratch), observer
+    rec.tau_hold = address(tau_hold)
     return rec
 
 
@@ -111,12 +113,14 @@ def _load_ahead(lp, q, dq, half, observed):
 @njit(cache=True)
 def _advance(lp, qm, tau_out):
     """z over one period with the measurement qm held: Euler on the weights (slope zd), exact
-    observer and filter; tau out."""
+    observer and filter; tau out, and held for the next period (as RK4 holds a step's torque)."""
     n, z, zd, tau, dt = lp.n, lp.z, lp.zd, lp.tau, lp.dt
     for j in range(lp.nw):
         z[j] += dt * zd[j]
+    th = lp.tau_hold
     for i in range(n):
         tau_out[i] = tau[i]
+        th[i] = tau[i]
     r = lp.r
     if r > 0:
         phi, gam, new = lp.phi, lp.gam, lp.scratch
@@ -152,6 +156,18 @@ class Runtime:
             which removes the half-period lag of a held torque (on the paper arm at 10 kHz state
             feedback then follows the continuous law within 0.34 % of b instead of 4.6 %);
             ``"start"``: the law at t and q as measured.
+        on_bound: What :meth:`step` does when e1 leaves the barrier's domain |e1_i| < b_i (a
+            constrained controller only): ``"raise"`` (default) raises
+            :class:`~nlinkbln.exceptions.BoundExceeded`, naming the joint, t and |e1|/b;
+            ``"clamp"``, for a loop that must not stop, returns the law evaluated with e1
+            projected into the domain (each |e1_i| clipped to (1 - 1e-3) b_i: the largest
+            restoring command the barrier gives, then the effort limits as usual), advances the
+            state there, and sets :attr:`outside` (True for that period) and counts
+            :attr:`exits`.
+
+    A :class:`~nlinkbln.trajectory.FunctionReference` (any Python callable) is sampled at the
+    law's time each period. With ``tau_feedback="previous-step"`` X_tau reads the torque of the
+    previous period, as RK4 reads the previous step's.
     """
 
     def __init__(
@@ -162,13 +178,20 @@ class Runtime:
         *,
         dt: float,
         hold: str = "midpoint",
+        on_bound: str = "raise",
     ) -> None:
         if not isinstance(plant, Plant) or not isinstance(controller, Controller):
             raise ConfigurationError("Runtime needs a Plant and a Controller")
         controller.check_interface()
         if hold not in ("midpoint", "start"):
             raise ConfigurationError(f"hold must be 'midpoint' or 'start', got {hold!r}")
-        self.hold = hold
+        if on_bound not in ("raise", "clamp"):
+            raise ConfigurationError(f"on_bound must be 'raise' or 'clamp', got {on_bound!r}")
+        self.hold, self.on_bound = hold, on_bound
+        #: True when the last step's e1 was outside the bound (``on_bound="clamp"``).
+        self.outside = False
+        #: How many steps since reset() were outside the bound (``on_bound="clamp"``).
+        self.exits = 0
         self.plant, self.controller = plant, controller
         self.reference = Sinusoid.paper() if reference is None else reference
         self.dt = positive_scalar("dt", dt)
@@ -195,11 +218,11 @@ class Runtime:
             decay = math.exp(-self.dt / controller.tau_filter_time)  # type: ignore[attr-defined]
         self._parts = parts
         self._obs = obs.record(n)  # its estimate is the observer's kernel (a placeholder without one)
-        keep_arrays = (work.y0, work.k, work.rec, phi, gam, np.zeros(max(r, 1)))
+        keep_arrays = (work.y0, work.k, work.rec, phi, gam, np.zeros(max(r, 1)), work.tau_hold)
         self._loop = keep(
             _new_loop(
-                self.dt, work.y0, work.zdot(), work.row("tau"), nw, po, r, phi, gam, fo, decay, keep_arrays[-1],
-                self._obs, n,
+                self.dt, work.y0, work.zdot(), work.row("tau"), nw, po, r, phi, gam, fo, decay, keep_arrays[5],
+                work.tau_hold, self._obs, n,
             ),
             keep_arrays, self._obs,
         )  # fmt: skip
@@ -210,12 +233,15 @@ class Runtime:
         self._tau_row = work.row("tau")
         self._shape = (n,)
         self._t: float | None = None
+        self._external = self.reference.kind == REF_EXTERNAL
+        self._e1_stage = work.row("e1", recorded=False)
+        self._bound = controller.bound(n)
 
     @classmethod
-    def from_experiment(cls, experiment: Any, dt: float, *, hold: str = "midpoint") -> Runtime:
+    def from_experiment(cls, experiment: Any, dt: float, *, hold: str = "midpoint", on_bound: str = "raise") -> Runtime:
         """The experiment's controller, plant and reference at the loop period dt."""
         plant, ctrl, ref = experiment.build()
-        return cls(plant, ctrl, ref, dt=dt, hold=hold)
+        return cls(plant, ctrl, ref, dt=dt, hold=hold, on_bound=on_bound)
 
     # ------------------------------------------------------------------ the loop
     def reset(self, q0: Any, dq0: Any = None) -> None:
@@ -226,57 +252,82 @@ class Runtime:
         self.work.z()[:] = self.controller.initial_state(n, q0, dq0)
         self.work.tau_hold[:] = 0.0
         self._t = None
+        self.outside, self.exits = False, 0
 
     def step(self, t: float, q: Any, dq: Any = None) -> np.ndarray:
-        """tau [N m] for the measurement q (and dq, except for output feedback) at time t [s].
+        """tau [N m] for the measurement q at time t [s] (and dq for a controller that measures q';
+        output feedback reads q only and refuses a dq, which its law would not use).
 
         Raises:
-            ConfigurationError: Wrong length, non-finite input, t going backwards, no reset(),
-                or no dq for a controller that needs it.
+            MeasurementError: Wrong length, non-finite input, t going backwards, no reset(),
+                a missing dq, or a dq given to output feedback (a subclass of ConfigurationError).
+            BoundExceeded: e1 left the barrier's domain (``on_bound="raise"``).
         """
         last = self._t
         if not (last is None or t >= last) or not math.isfinite(t):
-            raise ConfigurationError(
+            raise MeasurementError(
                 f"t = {t!r} s is not finite or before the previous step's {last!r} s; time must not go backwards"
             )
         q = np.ascontiguousarray(q, dtype=float)
         shape = self._shape
         if q.shape != shape:
-            raise ConfigurationError(f"q has shape {q.shape}, expected {shape}")
-        observed = False
-        if dq is None:
-            if not self.output_feedback:
-                raise ConfigurationError(
-                    f"{self.controller.label} measures q': pass dq (only output feedback runs on q alone)"
+            raise MeasurementError(f"q has shape {q.shape}, expected {shape}")
+        observed = self.output_feedback
+        if observed:
+            if dq is not None:
+                raise MeasurementError(
+                    f"{self.controller.label} reads q only (its velocity is the observer's); call step(t, q) without dq"
                 )
             dq = self._dq
-            observed = True
+        elif dq is None:
+            raise MeasurementError(
+                f"{self.controller.label} measures q': pass dq (only output feedback runs on q alone)"
+            )
         else:
             dq = np.ascontiguousarray(dq, dtype=float)
             if dq.shape != shape:
-                raise ConfigurationError(f"dq has shape {dq.shape}, expected {shape}")
+                raise MeasurementError(f"dq has shape {dq.shape}, expected {shape}")
         loop, load, half = self._loop, self._load, self._half
         # midpoint: the torque held over [t, t + dt] is the law at the period's middle, q predicted
         # half a period ahead with the velocity the controller uses (measured, or estimated)
         if not load(loop, q, dq, half, observed and half > 0):
-            raise ConfigurationError(f"q = {q.tolist()} or dq = {np.asarray(dq).tolist()} is not finite")
+            raise MeasurementError(
+                f"q = {q.tolist()}" + ("" if observed else f" or dq = {np.asarray(dq).tolist()}") + " is not finite"
+            )
         te = t + half
-        law, dt, zero = self._law, self.dt, self._zero
-        flag = law(0, te, dt, zero)
+        flag = self._evaluate(te)
         if flag & _OUTSIDE and half:  # the prediction left the domain: use the measurement
             load(loop, q, dq, 0.0, False)
             te = t
-            flag = law(0, te, dt, zero)
-        if flag & _OUTSIDE:
-            raise ConfigurationError(
-                f"e1 at t = {te:g} s is outside the barrier's domain |e1| < b = {self.controller.bound(self.n).tolist()}"
-            )
+            flag = self._evaluate(te)
+        self.outside = bool(flag & _OUTSIDE)
+        if self.outside:
+            self._leave_bound(t, te)
         self._t = t
         if self._stateless:  # nothing to advance (model-based, PD): the law's torque as it is
             return self._tau_row.copy()
         tau = self._tau
         self._adv(loop, q, tau)
         return tau.copy()
+
+    def _evaluate(self, te: float) -> int:
+        """The law at time te on the loaded state (a Python reference sampled at te first)."""
+        if self._external:
+            self.system.external[:] = np.array(self.reference(te, self.n))
+        return self._law(0, te, self.dt, self._zero)
+
+    def _leave_bound(self, t: float, te: float) -> None:
+        """e1 is outside the domain: raise, or evaluate the law with e1 projected into it."""
+        e1 = self._e1_stage
+        ratio = np.abs(e1) / self._bound
+        i = int(np.nanargmax(np.where(np.isfinite(ratio), ratio, np.inf)))
+        if self.on_bound == "raise":
+            raise BoundExceeded(self.plant.robot.joint_names[i], t, float(ratio[i]))
+        self.exits += 1
+        y0, n = self.work.y0, self.n
+        lim = (1.0 - 1e-3) * self._bound
+        y0[:n] += np.clip(e1, -lim, lim) - e1  # q_d + the projected e1 (e1 as the law forms it)
+        self._evaluate(te)
 
     # ----------------------------------------------------------------- its state
     @property
@@ -362,19 +413,26 @@ def run_loop(
     q0: Any,
     dq0: Any,
     duration: float,
-    measure_dq: bool = True,
+    measure_dq: bool | None = None,
     substeps: int = 1,
     record_every: float = 1e-3,
 ) -> dict[str, Any]:
     """Drive ``plant`` (anything with ``reset``, ``q``, ``dq``, ``step``: :class:`HeldTorquePlant`,
     :class:`~nlinkbln.mujoco_plant.MujocoPlant`) with ``runtime.step`` every period.
 
+    ``measure_dq``: pass the plant's dq to ``runtime.step`` (default: unless the controller is
+    output feedback, which reads q only).
+
     Returns:
         ``t``, ``q``, ``e1``, ``tau`` (one row every ``record_every`` seconds), ``status``
-        ("completed" or "left the barrier"), ``t_end`` and ``message``.
+        (``"completed"``; ``"left the barrier"`` when step() raised
+        :class:`~nlinkbln.exceptions.BoundExceeded`; ``"bad measurement"`` when the plant handed
+        it a non-finite or malformed state, a diverged plant), ``t_end`` and ``message``.
     """
     dt = runtime.dt
     n = runtime.n
+    if measure_dq is None:
+        measure_dq = not runtime.output_feedback
     runtime.reset(q0, dq0)
     plant.reset(q0, dq0)
     every = max(1, int(round(record_every / dt)))
@@ -386,8 +444,11 @@ def run_loop(
         q, dq = plant.q, plant.dq
         try:
             tau = runtime.step(t, q, dq if measure_dq else None)
-        except ConfigurationError as exc:
+        except BoundExceeded as exc:
             status, message = "left the barrier", str(exc)
+            break
+        except MeasurementError as exc:
+            status, message = "bad measurement", str(exc)
             break
         if k % every == 0 or k == steps:
             rows["t"].append(np.array(t))
