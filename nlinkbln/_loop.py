@@ -41,6 +41,11 @@ class Recorder:
         self.blocks = controller.weight_blocks(n)
         self.wn = np.zeros((m, len(self.blocks)))
 
+    def add_final(self, t: float, work: K.Workspace) -> None:
+        """Record the state a run ends on, unless its time is recorded already (t stays increasing)."""
+        if self.k == 0 or self.t[self.k - 1] < t:
+            self.add(t, work, finite_only=True)
+
     def add(self, t: float, work: K.Workspace, *, finite_only: bool = False) -> None:
         k, n = self.k, self.n
         y0 = work.y0
@@ -248,6 +253,11 @@ class Loop:
         n = self.n
         status, message = "completed", ""
         t = 0.0
+        # the last step ends on the duration: shortened when nsteps dt would pass it
+        h_last = duration - (nsteps - 1) * dt
+        if abs(h_last - dt) <= 1e-9 * dt:
+            h_last = dt
+        h = dt
         ddq = np.zeros(n)
         # progress reports land on recorded steps, so the per-step fast path tests one condition
         report = max(record_every, (nsteps // 100) // record_every * record_every)
@@ -256,12 +266,12 @@ class Loop:
         failed_stage = 0
         try:
             for j in range(nsteps + 1):
-                t = j * dt
-                if fast:
-                    flag = kernel(FINISH if j else 0, t, dt, sysrec, law, ddq)
+                t = j * dt if j < nsteps else duration
+                if fast:  # the finish of step j - 1 (of length h), then stage 0 at t
+                    flag = kernel(FINISH if j else 0, t, h, sysrec, law, ddq)
                     ddq = aba(model, data, qp, dqs, u)
                 else:
-                    flag, ddq = stage(FINISH if j else 0, t, dt, ddq)
+                    flag, ddq = stage(FINISH if j else 0, t, h, ddq)
                 recorded = j % record_every == 0 or j == nsteps or bool(flag & fatal)
                 if recorded:
                     rec.add(t, work, finite_only=bool(flag & NONF))
@@ -274,17 +284,19 @@ class Loop:
                 if progress is not None and j % report == 0:
                     progress(t, duration)
                 ddq_s0 = ddq
+                if j == nsteps - 1:
+                    h = h_last
                 if fast:
-                    f1 = kernel(1, t, dt, sysrec, law, ddq)
+                    f1 = kernel(1, t, h, sysrec, law, ddq)
                     ddq = aba(model, data, qp, dqs, u)
-                    f2 = kernel(2, t, dt, sysrec, law, ddq)
+                    f2 = kernel(2, t, h, sysrec, law, ddq)
                     ddq = aba(model, data, qp, dqs, u)
-                    f3 = kernel(3, t, dt, sysrec, law, ddq)
+                    f3 = kernel(3, t, h, sysrec, law, ddq)
                     ddq = aba(model, data, qp, dqs, u)
                 else:
-                    f1, ddq = stage(1, t, dt, ddq)
-                    f2, ddq = stage(2, t, dt, ddq)
-                    f3, ddq = stage(3, t, dt, ddq)
+                    f1, ddq = stage(1, t, h, ddq)
+                    f2, ddq = stage(2, t, h, ddq)
+                    f3, ddq = stage(3, t, h, ddq)
                 inner = (f1 | f2 | f3) & fatal
                 if inner:
                     # a stage of step j left the barrier's domain or overflowed: a numerical
@@ -293,7 +305,7 @@ class Loop:
                     flag = inner
                     ddq = ddq_s0
                     for st in range(1, failed_stage + 1):  # again, to read the failing stage's e1
-                        _, ddq = stage(st, t, dt, ddq)
+                        _, ddq = stage(st, t, h, ddq)
                     if not recorded:
                         rec.add(t, work)
                     self.accepted = j
@@ -326,8 +338,7 @@ class Loop:
         return status, t, message
 
     def _interrupted(self, t: float, rec: Recorder) -> tuple[str, float, str]:
-        if rec.k == 0 or rec.t[rec.k - 1] != t:
-            rec.add(t, self.work, finite_only=True)
+        rec.add_final(t, self.work)
         return "interrupted", t, f"interrupted by the user at t = {t:.6g} s"
 
     # -------------------------------------------------------------- adaptive
@@ -357,9 +368,9 @@ class Loop:
         try:
             while t < duration * (1 - 1e-12):
                 if self.accepted + self.rejected >= max_steps:
-                    rec.add(t, work)
+                    rec.add_final(t, work)
                     return (
-                        "step_too_small",
+                        "max_steps_reached",
                         t,
                         (
                             f"after {max_steps} steps the run reached only t = {t:.6g} s (mean step "
@@ -409,6 +420,7 @@ class Loop:
                             )
                         else:
                             why = f"every step down to {hmin:g} s overflows (non-finite): the closed loop is unstable"
+                        rec.add_final(t, work)
                         return "step_too_small", t, f"at t = {t:.6g} s {why}"
                     h = max(0.25 * h, hmin)
                     continue
@@ -457,6 +469,7 @@ class Loop:
                     last_reject = True
                     h_new = h * max(0.2, 0.9 / err**0.17)
                     if h_new < hmin:
+                        rec.add_final(t, work)
                         return (
                             "step_too_small",
                             t,
@@ -467,8 +480,7 @@ class Loop:
                             ),
                         )
                     h = h_new
-            if rec.t[rec.k - 1] != t:
-                rec.add(t, work)
+            rec.add_final(t, work)
         except KeyboardInterrupt:
             return self._interrupted(t, rec)
         if progress is not None:

@@ -1,7 +1,7 @@
 """The ``nlinkbln`` command line: simulate, reproduce, record, robots, info, bench.
 
 Exit codes: 0 completed; 2 bad input (one line on stderr; ``--debug`` shows the traceback);
-3 a run ended early (constraint_violated, diverged, step_too_small or step_failed), with
+3 a run ended early (constraint_violated, diverged, step_too_small, step_failed or max_steps_reached), with
 the status and the reason on one line; 130 interrupted (Ctrl-C; what was computed is saved).
 """
 
@@ -27,7 +27,7 @@ EXIT_INTERRUPTED = 130
 _EXIT_CODES = """exit codes:
   0    completed
   2    bad input (one line on stderr)
-  3    the run ended early: constraint_violated, diverged, step_too_small or step_failed
+  3    the run ended early: constraint_violated, diverged, step_too_small, step_failed or max_steps_reached
   130  interrupted (Ctrl-C); the result computed so far is saved"""
 
 _EXAMPLES = {
@@ -646,6 +646,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         seeds=args.seeds if args.seeds is not None else int(spec.get("seeds", 1)),
     )
     total = len(s.points())
+    if not args.quiet:
+        for robot, fields in s.rederived.items():
+            print(f"nlinkbln: robot axis: {robot} re-derives {', '.join(fields)} (the rest is the base's)", file=sys.stderr)
     bar = None
     if not args.quiet and sys.stderr.isatty():
         from tqdm import tqdm

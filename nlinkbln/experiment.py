@@ -20,14 +20,14 @@ from ._serial import from_plain, to_plain
 from .barriers import LogBarrier, Quadratic
 from .controllers import CONTROLLERS, ModelBased, OutputFeedback, PDGravity, StateFeedback
 from .controllers.base import Controller
-from .deadzone import Deadzone, LinearDeadzone, NonlinearDeadzone
+from .deadzone import Deadzone, LinearDeadzone, NoDeadzone, NonlinearDeadzone
 from .disturbance import Disturbance
 from .exceptions import ConfigurationError
 from .observer import HighGainObserver
 from .plant import Plant
 from .rbf import RBFNetwork
 from .robot import RobotModel, load_robot
-from .simulate import DEFAULT_ATOL, DEFAULT_RTOL, INTEGRATORS
+from .simulate import DEFAULT_ATOL, DEFAULT_RTOL, INTEGRATORS, MAX_STEPS, MIN_STEP
 from .trajectory import Reference, Sinusoid
 
 __all__ = ["Experiment", "generic_defaults"]
@@ -40,6 +40,9 @@ _TOP_KEYS = (
     "dt",
     "rtol",
     "atol",
+    "min_step",
+    "max_steps",
+    "stop_on_violation",
     "q0",
     "dq0",
     "record_every",
@@ -71,6 +74,9 @@ class Experiment:
             ``"rk4"`` (fixed step dt); see :func:`~nlinkbln.simulate.simulate`.
         dt: RK4's step, or the adaptive integrator's first step [s].
         rtol, atol: The adaptive integrator's tolerances.
+        min_step, max_steps: The adaptive integrator's smallest step [s] and its budget of steps.
+        stop_on_violation: As for :func:`~nlinkbln.simulate.simulate` (None: constrained
+            controllers stop at the bound, unconstrained ones run on).
         q0, dq0: Initial state (None: on the reference, at rest).
         record_every: Keep every k-th step (None: every 1 ms).
         notes: Where the settings came from (free text, printed with the run). The values
@@ -93,6 +99,9 @@ class Experiment:
     dt: float = 1e-4
     rtol: float = DEFAULT_RTOL
     atol: float = DEFAULT_ATOL
+    min_step: float = MIN_STEP
+    max_steps: int = MAX_STEPS
+    stop_on_violation: bool | None = None
     q0: Any = None
     dq0: Any = None
     record_every: int | None = None
@@ -103,6 +112,11 @@ class Experiment:
         self.dt = positive_scalar("dt", self.dt)
         self.rtol = positive_scalar("rtol", self.rtol)
         self.atol = positive_scalar("atol", self.atol)
+        self.min_step = positive_scalar("min_step", self.min_step)
+        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, (int, np.integer)) or self.max_steps < 1:
+            raise ConfigurationError(f"max_steps must be a whole number >= 1, got {self.max_steps!r}")
+        if self.stop_on_violation is not None and not isinstance(self.stop_on_violation, bool):
+            raise ConfigurationError(f"stop_on_violation must be true or false, got {self.stop_on_violation!r}")
         if self.integrator not in INTEGRATORS:
             raise ConfigurationError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
         if not isinstance(self.controller, Controller):
@@ -223,6 +237,9 @@ class Experiment:
             dt=self.dt,
             rtol=self.rtol,
             atol=self.atol,
+            min_step=self.min_step,
+            max_steps=self.max_steps,
+            stop_on_violation=self.stop_on_violation,
             q0=self.q0,
             dq0=self.dq0,
             record_every=self.record_every,
@@ -231,25 +248,77 @@ class Experiment:
         )
 
     # ------------------------------------------------------------ overrides
-    def with_controller_kind(self, kind: str) -> Experiment:
-        """Another controller type, keeping the gains and barrier where both have them."""
+    def design(self, kind: str) -> Controller:
+        """The controller the defaults give this experiment's robot (with its locked joints) for
+        ``kind``: the paper's for ``paper-2dof`` with nothing locked, else :func:`generic_defaults`."""
         if kind not in CONTROLLERS:
             raise ConfigurationError(f"unknown controller {kind!r}; expected one of {', '.join(CONTROLLERS)}")
-        cls = CONTROLLERS[kind]
-        if type(self.controller) is cls:  # not isinstance: OutputFeedback is a StateFeedback
+        if self.robot == "paper-2dof" and not self.locked_joints:
+            return _paper_controller(kind)
+        return generic_defaults(self.load_robot(), controller=kind).controller
+
+    def with_controller_kind(self, kind: str) -> Experiment:
+        """Another controller type: the design for ``kind`` on this robot (:meth:`design`), with
+        this experiment's barrier kind kept (converted by its small-error action, unless this is
+        PD, whose barrier only reports); the plant, reference, disturbance and integrator stay.
+        """
+        if kind not in CONTROLLERS:
+            raise ConfigurationError(f"unknown controller {kind!r}; expected one of {', '.join(CONTROLLERS)}")
+        if type(self.controller) is CONTROLLERS[kind]:  # not isinstance: OutputFeedback is a StateFeedback
             return self
+        return dataclasses.replace(self, controller=self._keep_barrier_kind(self.design(kind)))
+
+    def _keep_barrier_kind(self, new: Controller) -> Controller:
+        """``new`` with this controller's barrier kind (not for PD, on either side)."""
         old = self.controller
-        if cls is PDGravity:
-            new: Controller = PDGravity(barrier=Quadratic(old.barrier.b))
-        else:
-            # PD's barrier only reports; the BLF controllers start constrained
-            kw = {"barrier": old.barrier.as_kind(True) if isinstance(old, PDGravity) else old.barrier}
-            if not isinstance(old, PDGravity):
-                kw.update(k1=old.k1, K2=old.K2)  # type: ignore[attr-defined]
-            if issubclass(cls, StateFeedback) and isinstance(old, StateFeedback):
-                kw.update({f.name: getattr(old, f.name) for f in dataclasses.fields(StateFeedback) if f.name not in kw})
-            new = cls(**kw)
-        return dataclasses.replace(self, controller=new)
+        if isinstance(old, PDGravity) or isinstance(new, PDGravity) or type(old.barrier) is type(new.barrier):
+            return new
+        bar = new.barrier
+        return new.with_barrier(type(old.barrier).from_log_weight(bar.b, bar.log_weight()))
+
+    def with_robot(self, spec: str) -> tuple[Experiment, tuple[str, ...]]:
+        """This experiment on another robot: ``(experiment, re-derived fields)``.
+
+        Re-derived from the new robot's defaults (:meth:`for_robot`), because they depend on it:
+        the locked joints, the controller's design for the same kind and
+        barrier kind, the deadzone's breakpoints unless there is no deadzone, the disturbance's
+        amplitude unless it is zero, and the per-joint rate or frequency of the wrong length,
+        the reference, q0 and dq0. Everything else stays as this experiment has it: duration,
+        integrator, steps and tolerances, damping, saturation, model error and its seed, the
+        disturbance's noise and seed.
+        """
+        kind = _kind_name(self.controller)
+        fresh = Experiment.for_robot(spec, controller=kind)
+        done = ["robot", "locked_joints", "controller", "reference", "q0", "dq0"]
+        dz = self.deadzone
+        if not isinstance(dz, NoDeadzone):
+            dz = fresh.deadzone
+            done.append("deadzone")
+        dist = self.disturbance
+        n = fresh.load_robot().n
+        changes: dict[str, Any] = {}
+        if np.any(np.asarray(dist.amplitude, dtype=float) != 0):
+            changes["amplitude"] = fresh.disturbance.amplitude
+        for f in ("rate", "frequency"):
+            v = np.asarray(getattr(dist, f), dtype=float)
+            if v.ndim and v.size != n:
+                changes[f] = getattr(fresh.disturbance, f)
+        if changes:
+            dist = dataclasses.replace(dist, **changes)
+            done += [f"disturbance.{f}" for f in changes]
+        out = dataclasses.replace(
+            self,
+            robot=fresh.robot,
+            locked_joints=fresh.locked_joints,
+            controller=self._keep_barrier_kind(fresh.controller),
+            deadzone=dz,
+            disturbance=dist,
+            reference=fresh.reference,
+            q0=fresh.q0,
+            dq0=fresh.dq0,
+            notes=fresh.notes,
+        )
+        return out, tuple(done)
 
     def with_gains(self, *, k1: Any = None, k2: Any = None) -> Experiment:
         """Override k1 and/or K2 (for PD: kp and kd)."""
@@ -328,7 +397,7 @@ class Experiment:
                 if not isinstance(v, dict) or "type" not in v:
                     raise ConfigurationError(f"{where}.{k}: expected a table with a 'type' key, got {v!r}")
             kw[k] = from_plain(v, where=f"{where}.{k}") if isinstance(v, dict) else v
-        for k in ("duration", "dt", "rtol", "atol"):
+        for k in ("duration", "dt", "rtol", "atol", "min_step"):
             if k in kw and (isinstance(kw[k], bool) or not isinstance(kw[k], (int, float))):
                 raise ConfigurationError(f"{where}.{k}: expected a number, got {kw[k]!r}")
         if "integrator" in kw and kw["integrator"] not in INTEGRATORS:
@@ -372,7 +441,7 @@ class Experiment:
             duration=cfg["duration"],
             integrator=cfg.get("integrator", "rk4"),
             dt=cfg["dt"],
-            **{k: cfg[k] for k in ("rtol", "atol") if k in cfg},
+            **{k: cfg[k] for k in ("rtol", "atol", "min_step", "max_steps", "stop_on_violation") if k in cfg},
             q0=cfg.get("q0"),
             dq0=cfg.get("dq0"),
             record_every=cfg.get("record_every"),
@@ -386,6 +455,17 @@ class Experiment:
         except tomllib.TOMLDecodeError as exc:
             raise ConfigurationError(f"{where}: not valid TOML ({exc})") from None
         return cls.from_plain(d, where=where)
+
+
+def _kind_name(controller: Controller) -> str:
+    """The CLI name of a controller's class (``state-feedback``, ...)."""
+    for k, cls in CONTROLLERS.items():
+        if type(controller) is cls:
+            return k
+    raise ConfigurationError(
+        f"{type(controller).__name__} is not one of the registered kinds ({', '.join(CONTROLLERS)}); "
+        "there is no design to re-derive for another robot"
+    )
 
 
 def _short(v: Any) -> str:

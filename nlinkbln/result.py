@@ -22,10 +22,19 @@ __all__ = ["EARLY_END", "STATUSES", "SimulationResult", "package_versions", "sou
 #: How a run can end: ``completed``; early (exit code 3 on the command line) with
 #: ``constraint_violated`` (an accepted state has |e1_i| >= b_i), ``diverged`` (non-finite or
 #: runaway state), ``step_too_small`` (the adaptive integrator needed a step below its floor),
-#: ``step_failed`` (an RK4 stage left the barrier's domain); or ``interrupted`` (Ctrl-C).
-STATUSES = ("completed", "constraint_violated", "diverged", "step_too_small", "step_failed", "interrupted")
+#: ``step_failed`` (an RK4 stage left the barrier's domain), ``max_steps_reached`` (the adaptive
+#: integrator used its budget of steps, ``max_steps``, before the duration); or ``interrupted`` (Ctrl-C).
+STATUSES = (
+    "completed",
+    "constraint_violated",
+    "diverged",
+    "step_too_small",
+    "step_failed",
+    "max_steps_reached",
+    "interrupted",
+)
 #: The statuses of a run that ended before its duration for a reason of its own.
-EARLY_END = ("constraint_violated", "diverged", "step_too_small", "step_failed")
+EARLY_END = ("constraint_violated", "diverged", "step_too_small", "step_failed", "max_steps_reached")
 _FORMAT = "nlinkbln-result-1"
 _ARRAYS = ("t", "q", "dq", "qd", "dqd", "e1", "e2", "tau", "dtau", "fdis", "dq_hat", "weight_norms", "bound", "z_final")
 

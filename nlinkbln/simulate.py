@@ -1,4 +1,5 @@
-"""Fixed-step RK4 simulation of plant + controller over y = [q, q', z]."""
+"""Simulation of plant + controller over y = [q, q', z]: error-controlled Dormand-Prince 5(4) by
+default, or fixed-step RK4 (``integrator="rk4"``); and :func:`evaluate`, one stage at a state."""
 
 from __future__ import annotations
 
@@ -241,7 +242,7 @@ def simulate(
         rtol, atol: Relative and absolute tolerances of the adaptive integrator.
         min_step: The adaptive integrator's smallest step [s].
         max_steps: The adaptive integrator's largest number of steps, accepted and rejected
-            (a run that needs more ends with ``"step_too_small"``, naming the state that limits
+            (a run that needs more ends with ``"max_steps_reached"``, naming the state that limits
             the step, instead of running for hours).
         q0: Initial joint positions (default: q_d(0)).
         dq0: Initial joint velocities (default: 0, as in the paper).
@@ -257,7 +258,7 @@ def simulate(
     Returns:
         A :class:`SimulationResult`; its ``status`` is one of :data:`~nlinkbln.result.STATUSES`
         (``"completed"``, ``"constraint_violated"``, ``"diverged"``, ``"step_too_small"``,
-        ``"step_failed"``, ``"interrupted"``), its ``message`` says why a run ended early and
+        ``"step_failed"``, ``"max_steps_reached"``, ``"interrupted"``), its ``message`` says why a run ended early and
         names the joint, and the data computed up to then is kept.
 
     Raises:
@@ -323,7 +324,10 @@ def simulate(
         "record_every": record_every,
         "joint_kinds": [j.kind for j in robot.joints],
         "stop_on_violation": stop_on_violation,
-        **({"rtol": rtol, "atol": atol, "min_step": min_step} if integrator == "adaptive" else {}),
+        "rtol": rtol,
+        "atol": atol,
+        "min_step": min_step,
+        "max_steps": int(max_steps),
         **(metadata or {}),
     }
     return rec.result(

@@ -98,6 +98,9 @@ class Sweep:
                 "--grid disturbance.noise_std=0.3"
             )
 
+    #: robot -> the fields a ``robot`` axis re-derived for it (filled by :meth:`points`)
+    rederived: dict[str, list[str]] = field(default_factory=dict, init=False, repr=False, compare=False)
+
     def points(self) -> list[dict[str, Any]]:
         """Every point as {"values": {path: value}, "seed": s, "experiment": plain dict}, validated.
 
@@ -121,7 +124,7 @@ class Sweep:
             values = {**dict(zip(axes, combo, strict=True)), **{k: float(f"{v:.6g}") for k, v in draw.items()}}
             for seed in range(self.seeds):
                 label = ", ".join(f"{k}={v}" for k, v in values.items()) + (f", seed={seed}" if self.seeds > 1 else "")
-                plain = _point_plain(self.base, values, seed if self.seeds > 1 else None, label)
+                plain = _point_plain(self.base, values, seed if self.seeds > 1 else None, label, self.rederived)
                 try:
                     exp = Experiment.from_plain(plain, where=f"point ({label})")
                     exp.build(_robot(exp, robots))
@@ -139,6 +142,7 @@ class Sweep:
             "samples": self.samples,
             "sample_seed": self.sample_seed,
             "seeds": self.seeds,
+            "rederived_by_robot_axis": self.rederived,
         }
 
 
@@ -153,37 +157,46 @@ def _robot(exp: Any, cache: dict[str, Any] = _ROBOTS) -> Any:
     return cache[key]
 
 
-def _point_plain(base: dict[str, Any], values: dict[str, Any], seed: int | None, label: str) -> dict[str, Any]:
-    from .experiment import Experiment
+def _point_plain(
+    base: dict[str, Any], values: dict[str, Any], seed: int | None, label: str, rederived: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The point's experiment: every axis applied on top of the base.
 
-    plain = copy.deepcopy(base)
-    if "robot" in values or "controller" in values:
-        kind = values.get("controller", _kind_of(plain))
-        robot = values.get("robot", plain.get("robot", "paper-2dof"))
-        try:
-            plain = Experiment.for_robot(str(robot), controller=str(kind)).to_plain()
-        except NlinkblnError as exc:
-            raise ConfigurationError(f"point ({label}): {exc}") from None
-        plain["duration"] = base.get("duration", plain["duration"])
+    ``robot``: the base on that robot (:meth:`~nlinkbln.experiment.Experiment.with_robot`
+    re-derives only what depends on the robot; the fields it re-derived go into ``rederived``);
+    ``controller``: the design for that kind (:meth:`~nlinkbln.experiment.Experiment.with_controller_kind`);
+    then the dotted fields; ``barrier`` last, with the small-error action of the log barrier at the
+    point's b (the base's barrier is first expressed as a log barrier, so that a b axis changes
+    every barrier's gains alike).
+    """
+    from .experiment import Experiment
+    from .controllers import PDGravity
+
+    try:
+        exp = Experiment.from_plain(copy.deepcopy(base))
+        if "robot" in values:
+            exp, fields = exp.with_robot(str(values["robot"]))
+            if rederived is not None:
+                rederived[str(values["robot"])] = list(fields)
+        if "controller" in values:
+            exp = exp.with_controller_kind(str(values["controller"]))
+        if "barrier" in values and not isinstance(exp.controller, PDGravity):
+            exp = exp.with_barrier("log")
+    except NlinkblnError as exc:
+        raise ConfigurationError(f"point ({label}): {exc}") from None
+    plain = exp.to_plain()
+    for path, value in values.items():
+        if path in ("robot", "controller", "barrier"):
+            continue
+        _set(plain, path, value, label)
     if "barrier" in values:
         try:
             plain = Experiment.from_plain(plain).with_barrier(str(values["barrier"])).to_plain()
         except NlinkblnError as exc:
             raise ConfigurationError(f"point ({label}): {exc}") from None
-    for path, value in values.items():
-        if path in ("robot", "controller", "barrier"):
-            continue
-        _set(plain, path, value, label)
     if seed is not None:
         plain.setdefault("disturbance", {})["seed"] = seed
     return plain
-
-
-def _kind_of(plain: dict[str, Any]) -> str:
-    from .controllers import CONTROLLERS
-
-    t = plain.get("controller", {}).get("type")
-    return next((k for k, cls in CONTROLLERS.items() if cls.__name__ == t), "state-feedback")
 
 
 def _set(plain: dict[str, Any], path: str, value: Any, label: str) -> None:
@@ -455,7 +468,7 @@ def _point_labels(rows: list[dict[str, Any]]) -> list[str]:
 def _status_map(folder: Path, rows: list[dict[str, Any]], plt: Any) -> None:
     """One cell per point, coloured by status, labelled by its values and seed."""
     colours = {"completed": "#4c9f50", "constraint_violated": "#d1495b", "diverged": "#8d5a97",
-               "step_too_small": "#edae49", "step_failed": "#f28f3b", "error": "#444444"}  # fmt: skip
+               "step_too_small": "#edae49", "step_failed": "#f28f3b", "max_steps_reached": "#b07aa1", "error": "#444444"}  # fmt: skip
     labels = _point_labels(rows)
     fig, ax = plt.subplots(figsize=(6.0, 0.25 * len(rows) + 1.0))
     for i, (r, lab) in enumerate(zip(rows, labels, strict=True)):

@@ -279,14 +279,43 @@ def test_step_too_small_names_the_limiting_state(plant: nb.Plant) -> None:
     r = nb.simulate(plant, nb.StateFeedback(), duration=0.2, rtol=1e-15, atol=1e-18, min_step=1e-6)
     assert r.status == "step_too_small" and r.t_end < 0.2
     assert "below 1e-06 s" in r.message and "joint" in r.message and "rtol" in r.message
-    assert np.all(np.isfinite(r.q)) and r.t[-1] <= r.t_end
+    assert np.all(np.isfinite(r.q)) and r.t[-1] == r.t_end  # the final state, recorded once
+    assert np.all(np.diff(r.t) > 0)
 
 
 def test_max_steps_ends_a_run_that_would_take_hours(plant: nb.Plant) -> None:
     r = nb.simulate(plant, nb.StateFeedback(), duration=1.0, max_steps=50)
-    assert r.status == "step_too_small" and r.steps + r.rejected_steps == 50
+    assert r.status == "max_steps_reached" and r.steps + r.rejected_steps == 50
     assert "after 50 steps the run reached only t = " in r.message and "joint" in r.message
-    assert r.t[-1] == pytest.approx(r.t_end) and r.t_end < 1.0
+    assert r.t[-1] == r.t_end and r.t_end < 1.0 and np.all(np.diff(r.t) > 0)
+
+
+def test_every_exit_records_its_final_state_once(plant: nb.Plant) -> None:
+    """Issue 19.10: t strictly increasing, ending at the duration or at the failure, on every exit:
+    max_steps right after a record time (it recorded that time twice), the two step_too_small exits
+    (they dropped the final state), RK4 past the duration (it recorded up to one dt beyond)."""
+    ends = set()
+    full = nb.simulate(plant, nb.StateFeedback(), duration=0.004, record_every=1, dt=2e-4)
+    need = full.steps + full.rejected_steps
+    for k in range(1, need + 2):  # every budget: most run out right on a record time
+        r = nb.simulate(plant, nb.StateFeedback(), duration=0.004, max_steps=k, record_every=1, dt=2e-4)
+        assert np.all(np.diff(r.t) > 0) and r.t[-1] == r.t_end, k
+        ends.add(r.status)
+    assert ends == {"max_steps_reached", "completed"}
+    # the error estimate needs a step below min_step
+    r = nb.simulate(plant, nb.StateFeedback(), duration=0.05, rtol=1e-10, atol=1e-12, min_step=1e-5)
+    assert r.status == "step_too_small" and "error estimate" in r.message
+    assert r.t[-1] == r.t_end > 0 and np.all(np.diff(r.t) > 0)
+    # every step down to min_step leaves the barrier: an initial velocity drives joint 2 out
+    r = nb.simulate(plant, nb.StateFeedback(), duration=0.05, dq0=[0.0, 5.0], min_step=1e-7, rtol=1e-3, atol=1e-3)
+    assert r.status == "step_too_small" and "outside the barrier" in r.message
+    assert r.t[-1] == r.t_end > 0 and np.all(np.diff(r.t) > 0)
+    # RK4: the last step is shortened to end on the duration, and is a proper RK4 step
+    r = nb.simulate(plant, nb.StateFeedback(), duration=1.05e-3, integrator="rk4", dt=1e-4, record_every=1)
+    assert r.t[-1] == r.t_end == 1.05e-3 and np.all(np.diff(r.t) > 0) and r.t.size == 12
+    fine = nb.simulate(plant, nb.StateFeedback(), duration=1.05e-3, integrator="rk4", dt=5e-5, record_every=1)
+    # (a full last step would be off by dt/2 q'' ~ 6e-4 in q')
+    assert np.abs(r.q[-1] - fine.q[-1]).max() < 1e-9 and np.abs(r.dq[-1] - fine.dq[-1]).max() < 1e-5
 
 
 def test_adaptive_settings_are_checked(plant: nb.Plant) -> None:

@@ -174,8 +174,9 @@ def test_barrier_is_a_special_axis(tmp_path: Path, capsys: pytest.CaptureFixture
     s = Sweep(base=base, grid={"barrier": ["log", "tan", "quadratic"], "controller.barrier.b": [0.01]})
     pts = s.points()
     assert [p["experiment"]["controller"]["barrier"]["type"] for p in pts] == ["LogBarrier", "TanBarrier", "Quadratic"]
-    assert all(p["experiment"]["controller"]["barrier"]["b"] == 0.01 for p in pts)  # later axes apply after
-    # tan keeps the log barrier's small-error action: kappa = 1 / b^2 of the paper's b = 0.005
-    assert pts[1]["experiment"]["controller"]["barrier"]["weight"] == pytest.approx(1 / 0.005**2)
+    assert all(p["experiment"]["controller"]["barrier"]["b"] == 0.01 for p in pts)
+    # tan takes the small-error action of the log barrier at the point's b (issue 19.7: it kept the
+    # base's b = 0.005, a 4x stiffer law): kappa = w / b^2 with the paper's w = 1 and b = 0.01
+    assert pts[1]["experiment"]["controller"]["barrier"]["weight"] == pytest.approx(1 / 0.01**2)
     code = main(["sweep", "--grid", "barrier=log,nope", "--out", str(tmp_path / "s"), "--quiet"])
     assert code == 2 and "point (barrier=nope): unknown barrier 'nope'" in capsys.readouterr().err
