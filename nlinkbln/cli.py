@@ -648,7 +648,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     total = len(s.points())
     if not args.quiet:
         for robot, fields in s.rederived.items():
-            print(f"nlinkbln: robot axis: {robot} re-derives {', '.join(fields)} (the rest is the base's)", file=sys.stderr)
+            print(
+                f"nlinkbln: robot axis: {robot} re-derives {', '.join(fields)} (the rest is the base's)",
+                file=sys.stderr,
+            )
     bar = None
     if not args.quiet and sys.stderr.isatty():
         from tqdm import tqdm

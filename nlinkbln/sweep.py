@@ -169,8 +169,8 @@ def _point_plain(
     point's b (the base's barrier is first expressed as a log barrier, so that a b axis changes
     every barrier's gains alike).
     """
-    from .experiment import Experiment
     from .controllers import PDGravity
+    from .experiment import Experiment
 
     try:
         exp = Experiment.from_plain(copy.deepcopy(base))
