@@ -93,3 +93,14 @@ def _no_file_above(name: str, p: Path) -> None:
                     f"{name} {str(p)!r} is under {str(parent)!r}, which is a file; give a path inside a folder"
                 )
             return
+
+
+def check_kind(cls: type, kinds: Any, what: str) -> None:
+    """Refuse a class whose ``kind`` has no branch in its kernels' dispatch (it would fall through
+    to another kind's maths without a word)."""
+    kind = getattr(cls, "kind", None)
+    if kind not in kinds:
+        raise ConfigurationError(
+            f"{cls.__name__}: {what} kind {kind!r} has no branch in the kernels (known: "
+            f"{', '.join(str(k) for k in sorted(kinds))}); use one of the built-in kinds or subclass one of them"
+        )

@@ -70,9 +70,20 @@ IP = types.CPointer(types.int64)
 
 @intrinsic
 def address(typingctx: Any, arr: Any) -> Any:
-    """The data pointer of a C-contiguous array (a CPointer of its dtype), for a record's field."""
+    """The data pointer of a C-contiguous array (a CPointer of its dtype), for a record's field.
+
+    A strided or non-contiguous array (layout other than C) is refused when the caller is
+    compiled: its entries are not at pointer + k, so indexing the pointer would read other memory.
+    """
     if not isinstance(arr, types.Array):
         return None
+    if arr.layout != "C":
+        from numba.core.errors import TypingError
+
+        raise TypingError(
+            f"address() needs a C-contiguous array, got one of layout {arr.layout!r} (strided or a view across "
+            "rows); pass np.ascontiguousarray(a) (c_array)"
+        )
     sig = types.CPointer(arr.dtype)(arr)
 
     def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:

@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import sys
+import warnings
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -246,7 +247,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     debug = getattr(args, "debug", False)
     try:
-        return int(_COMMANDS[args.command](args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning  # one line each, without the source line
+            return int(_COMMANDS[args.command](args) or 0)
     except NlinkblnError as exc:
         if debug:
             raise
@@ -259,6 +262,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     except BrokenPipeError:
         return 0
+
+
+def _show_warning(message: Warning | str, category: type[Warning], *args: Any, **kwargs: Any) -> None:
+    print(f"nlinkbln: warning: {' '.join(str(message).split())}", file=sys.stderr)
 
 
 def _one_line(exc: BaseException) -> str:

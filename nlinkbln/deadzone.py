@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 from numba.experimental import structref
 
-from ._checks import as_tuple, per_joint
+from ._checks import as_tuple, check_kind, per_joint
 from ._records import FP, INT, Record, RecordProxy, address, c_array, keep, shift
 from ._serial import register
 from .exceptions import ConfigurationError
@@ -30,6 +30,8 @@ TAU_TABLE_MAX = 2000.0
 
 #: deadzone kinds (DeadzoneRecord.kind)
 DZ_NONE, DZ_LINEAR, DZ_PAPER = 0, 1, 2
+#: the kinds the kernels dispatch on (a class with another kind is refused at construction)
+DZ_KINDS = frozenset((DZ_NONE, DZ_LINEAR, DZ_PAPER))
 
 
 @structref.register
@@ -215,6 +217,10 @@ class Deadzone:
     """Base of the deadzones. Subclasses set ``kind`` and define ``params(n)``."""
 
     kind: ClassVar[int]
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> Deadzone:
+        check_kind(cls, DZ_KINDS, "deadzone")
+        return super().__new__(cls)
 
     def record(self, n: int, *, with_inverse: bool = True) -> DeadzoneRecord:
         """The kernels' record for n joints (``with_inverse``: tabulate what the inverse needs)."""

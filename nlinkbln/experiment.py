@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,7 +31,7 @@ from .robot import RobotModel, load_robot
 from .simulate import DEFAULT_ATOL, DEFAULT_RTOL, INTEGRATORS, MAX_STEPS, MIN_STEP
 from .trajectory import Reference, Sinusoid
 
-__all__ = ["Experiment", "generic_defaults"]
+__all__ = ["DesignWarning", "Experiment", "generic_defaults"]
 
 _TOP_KEYS = (
     "robot",
@@ -544,9 +545,11 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
     * With these, the fastest closed-loop mode is omega_f = omega sqrt(2 + lambda_max(M^-1 diag(m))):
       the diagonal terms on a coupled chain make it fast (3.3 omega for UR5, 8.4 for Panda,
       38 for a 28-link chain).
-    * Networks: the paper's per-joint 16-node grids on the corners of [-s, s]^4, s from the
-      reference's ranges (|nominal| + A for q, A w + b omega for q' and alpha, A w^2 + b omega^2
-      for alpha', the largest holding torque for tau), inputs divided by s, eta = 4.
+    * Networks: the paper's per-joint 16-node grids on the corners of [-1, 1]^4, eta = 4, each
+      joint's signals divided by its own ranges s_i (``RBFNetwork.input_scale``): |nominal_i| + A_i
+      for q, A_i w + b omega for q' and alpha, A_i w^2 + b omega^2 for alpha', its torque scale
+      tau_i for tau (a light wrist's deadzone network then sees its own torque band, where a scale
+      shared by the joints, the shoulder's, left its basis flat across it).
       Gamma_i = 0.4 tau_i / (omega b), where tau_i = max(|G_i|, m_i omega^2 b) is the joint's
       torque scale: the output W^T S moves by tau_i in about a second at e2 ~ omega b / 4.
       sigma_i = 0.01 / Gamma_i: the same leakage rate Gamma sigma = 0.01 1/s on every joint.
@@ -585,6 +588,7 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
     b = GENERIC_BOUND
     g_acc = G / m
     omega = float(np.clip(np.sqrt(np.max(g_acc) / (GRAVITY_SHARE * b)), OMEGA_MIN, OMEGA_MAX))
+    _warn_at_the_ceiling(robot, g_acc, omega, b)
     # a joint whose viscous damping outweighs its inertia at this bandwidth moves as a damper:
     # its effective inertia is d / omega (xarm7's wrist: M_77 = 1.4e-4 kg m^2, d = 2 N m s/rad)
     m = np.maximum(m, robot.damping / omega)
@@ -604,13 +608,14 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
     c = min(0.25, 0.5 * mu) * m * omega
     kappa = m * omega**2 * b**2
     barrier = LogBarrier(b, weight=_rounded(kappa))
-    # network input ranges, shared by the joints' per-joint networks
-    s_q = max(float(np.max(np.abs(nominal) + amp)), b)
-    s_v = float(np.max(amp * w_ref)) + b * omega
-    s_x = np.array([s_q, s_v, s_v, float(np.max(amp * w_ref**2)) + b * omega**2])
-    s_tau = np.array([float(tau_s.max()), s_q, s_v, s_v])
-    network = RBFNetwork.grid(4, 2, -s_x, s_x, eta=4.0, scale=s_x.tolist())
-    dz_network = RBFNetwork.grid(4, 2, -s_tau, s_tau, eta=4.0, scale=s_tau.tolist())
+    # each joint's network input ranges: its signals divided by them, the grid at the corners of [-1, 1]^4
+    s_q = np.maximum(np.abs(nominal) + amp, b)
+    s_v = amp * w_ref + b * omega
+    s_a = amp * w_ref**2 + b * omega**2
+    s_x = np.stack([s_q, s_v, s_v, s_a], axis=1)
+    s_tau = np.stack([tau_s, s_q, s_v, s_v], axis=1)
+    network = RBFNetwork.grid(4, 2, -1.0, 1.0, eta=4.0, input_scale=[_rounded(row) for row in s_x])
+    dz_network = RBFNetwork.grid(4, 2, -1.0, 1.0, eta=4.0, input_scale=[_rounded(row) for row in s_tau])
     gamma = 0.4 * tau_s / (omega * b)
     sigma = 0.01 / gamma
     if controller == "model-based":
@@ -664,6 +669,39 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
         notes=notes,
     )
 
+
+def _warn_at_the_ceiling(robot: RobotModel, g_acc: np.ndarray, omega: float, b: float) -> None:
+    """Warn, before any run, when the bandwidth ceiling leaves a joint's gravity load unheld.
+
+    The design holds joint i's gravity acceleration g_i = |G_i| / m_i with a spring of m_i omega^2
+    before the networks learn it: a static error of g_i / omega^2. Below the ceiling that is
+    GRAVITY_SHARE b by construction; at the ceiling a joint whose g_i / omega^2 exceeds b
+    (CEILING_SHARE) is held only by the barrier's steep wall, near the bound (a 20 g hand 0.6 m out
+    on a 3 kg arm: 5.2 b by the spring, 0.70 b reached under state feedback).
+    """
+    share = g_acc / (omega**2 * b)
+    i = int(np.argmax(share))
+    if omega < OMEGA_MAX or share[i] <= CEILING_SHARE:
+        return
+    need = float(np.sqrt(g_acc[i] / (GRAVITY_SHARE * b)))
+    warnings.warn(
+        f"{robot.source}: joint {robot.joint_names[i]!r} carries a gravity load of {g_acc[i]:.3g} rad/s^2 per unit "
+        f"inertia, which the generic design would hold at omega = {need:.3g} rad/s, but its bandwidth stops at "
+        f"{OMEGA_MAX:g} rad/s: its spring alone leaves {share[i]:.2g} b, so expect |e1| near the bound on that joint; "
+        f"lock it (--lock {robot.joint_names[i]}), or raise the bound to b >= {g_acc[i] / (CEILING_SHARE * omega**2):.3g} "
+        "or the gains (k1, K2, barrier weight) of that joint",
+        DesignWarning,
+        stacklevel=3,
+    )
+
+
+class DesignWarning(UserWarning):
+    """The generic design cannot give a robot its margin (see :func:`generic_defaults`)."""
+
+
+#: At the bandwidth ceiling, the static gravity error g_i / omega^2 (in units of b) above which
+#: the generic design warns.
+CEILING_SHARE = 1.0
 
 #: The share of its effort limit the gravity load at the nominal pose may take.
 HOLD_SHARE = 0.5

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,6 +37,14 @@ __all__ = ["DynamicsAgreement", "MujocoPlant", "compare_dynamics", "mujoco_urdf"
 POINT_MASS_RADIUS = 1e-3
 
 
+class MujocoWarning(UserWarning):
+    """A warning MuJoCo raised (its own handler would write MUJOCO_LOG.TXT into the working folder)."""
+
+
+def _to_python_warning(message: str) -> None:
+    warnings.warn(f"MuJoCo: {' '.join(str(message).split())}", MujocoWarning, stacklevel=2)
+
+
 def _mujoco() -> Any:
     try:
         import mujoco
@@ -43,6 +52,10 @@ def _mujoco() -> Any:
         raise ConfigurationError(
             'MuJoCo is not installed; pip install "nlinkbln[mujoco]" (or pip install mujoco)'
         ) from None
+    # MuJoCo's default warning handler appends to MUJOCO_LOG.TXT in the user's working folder:
+    # its warnings become Python warnings instead
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(_to_python_warning)
     return mujoco
 
 

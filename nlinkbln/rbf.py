@@ -55,12 +55,16 @@ NETWORK_T = NetworkType(
         ("fac_input", IP),  # the input of each (U,)
         ("fac_index", IP),  # node k, input j -> its factor (N, d); unused on a grid
         ("grid_counts", IP),  # factors per input on a grid (d,)
+        ("scaled", INT),  # 1: joint i's four signals are divided by their own input scales first
+        ("inv_input", FP),  # 1 / input_scale (n, 4): joint i's q, q', alpha, alpha' (or tau, q, q', alpha)
     ]
 )
 
 
 @njit(cache=True)
-def _new_network(nodes, dim, centres, inv_eta2, inv_scale, gamma, sigma, factored, grid, values, inputs, index, counts):
+def _new_network(
+    nodes, dim, centres, inv_eta2, inv_scale, gamma, sigma, factored, grid, values, inputs, index, counts, scaled, inv_in
+):
     r = structref.new(NETWORK_T)
     r.nodes, r.dim, r.centres, r.inv_eta2, r.inv_scale = (
         nodes,
@@ -72,14 +76,19 @@ def _new_network(nodes, dim, centres, inv_eta2, inv_scale, gamma, sigma, factore
     r.gamma, r.sigma, r.factored, r.grid = address(gamma), address(sigma), factored, grid
     r.n_values, r.fac_values, r.fac_input = values.size, address(values), address(inputs)
     r.fac_index, r.grid_counts = address(index), address(counts)
+    r.scaled, r.inv_input = scaled, address(inv_in)
     return r
 
 
-def _network_record(nodes: int, dim: int, arrays: tuple, factored: int, grid: int, ints: tuple) -> NetworkRecord:
-    c, ie, isc, g, sg, values = arrays
+def _network_record(
+    nodes: int, dim: int, arrays: tuple, factored: int, grid: int, ints: tuple, scaled: int = 0
+) -> NetworkRecord:
+    c, ie, isc, g, sg, values, inv_in = arrays
     inputs, index, counts = ints
     return keep(
-        _new_network(nodes, dim, c, ie, isc, g, sg, factored, grid, values, inputs, index, counts), arrays, ints
+        _new_network(nodes, dim, c, ie, isc, g, sg, factored, grid, values, inputs, index, counts, scaled, inv_in),
+        arrays,
+        ints,
     )
 
 
@@ -87,7 +96,12 @@ def empty_network_record(n: int) -> NetworkRecord:
     """The record of an absent network (no nodes: its output is 0)."""
     z1, zi = np.zeros(1), np.zeros(1, dtype=np.int64)
     return _network_record(
-        0, 0, (np.zeros((1, 1)), z1, z1, np.zeros(n), np.zeros(n), z1), 0, 0, (zi, np.zeros((1, 1), dtype=np.int64), zi)
+        0,
+        0,
+        (np.zeros((1, 1)), z1, z1, np.zeros(n), np.zeros(n), z1, z1),
+        0,
+        0,
+        (zi, np.zeros((1, 1), dtype=np.int64), zi),
     )
 
 
@@ -142,13 +156,19 @@ def network(net, X, perjoint, e2, W, dW, S, F, out, n):
     """W_i^T S(X_i) per joint into out, and the update law (29)/(30) into dW, for n joints.
 
     W, dW: (N x n) row-major, column i is joint i's W_i. X: per joint, joint i's four inputs
-    at 4 i; globally, all 4n inputs (one basis for every joint). W_i' = -Gamma_i (S e2_i + sigma_i W_i).
+    at 4 i; globally, all 4n inputs (one basis for every joint), the four n-blocks in turn.
+    W_i' = -Gamma_i (S e2_i + sigma_i W_i). With input scales, X is divided by them in place first.
     """
     N = net.nodes
     if N == 0:
         for i in range(n):
             out[i] = 0.0
         return
+    if net.scaled == 1:
+        inv = net.inv_input
+        for i in range(n):
+            for j in range(4):
+                X[4 * i + j if perjoint == 1 else j * n + i] *= inv[4 * i + j]
     gam, sig = net.gamma, net.sigma
     for i in range(n):
         if perjoint == 1 or i == 0:
@@ -180,12 +200,18 @@ class RBFNetwork:
     Attributes:
         centres: (N, d) node centres mu_k.
         eta: Width eta (a number, or one per node); the exponent divides by eta^2.
-        scale: Per-input scale s (a number or d numbers); inputs are divided by it.
+        scale: Per-input scale s (a number or d numbers): S reads (X - mu) / s.
+        input_scale: Per-joint scales r of the controllers' four signals, applied before the
+            network: joint i's [q_i, q_i', alpha_i, alpha_i'] (or [tau_i, q_i, q_i', alpha_i] for
+            the deadzone network) are divided by row i of r, so that a light joint and a heavy one
+            each see their own range (a number, 4 numbers shared by the joints, or an (n, 4)
+            table; the default 1 leaves X as it is). :meth:`basis` takes the scaled input.
     """
 
     centres: Any = ()
     eta: Any = 10.0
     scale: Any = 1.0
+    input_scale: Any = 1.0
 
     def __post_init__(self) -> None:
         c = np.asarray(self.centres, dtype=float)
@@ -201,7 +227,12 @@ class RBFNetwork:
             raise ConfigurationError(
                 f"RBF scale must be > 0, one number or one per input ({c.shape[1]}), got {self.scale!r}"
             )
-        for name in ("centres", "eta", "scale"):
+        r = np.asarray(self.input_scale, dtype=float)
+        if r.ndim > 2 or (r.ndim >= 1 and r.shape[-1] != 4) or np.any(~np.isfinite(r)) or np.any(r <= 0):
+            raise ConfigurationError(
+                f"RBF input_scale must be > 0: a number, 4 numbers or an (n, 4) table, got {self.input_scale!r}"
+            )
+        for name in ("centres", "eta", "scale", "input_scale"):
             object.__setattr__(self, name, as_tuple(getattr(self, name)))
 
     # ------------------------------------------------------------ constructors
@@ -211,7 +242,9 @@ class RBFNetwork:
         return cls.grid(dim, 2, -half_width, half_width, eta=eta)
 
     @classmethod
-    def grid(cls, dim: int, per_axis: int, low: Any, high: Any, *, eta: float = 10.0, scale: Any = 1.0) -> RBFNetwork:
+    def grid(
+        cls, dim: int, per_axis: int, low: Any, high: Any, *, eta: float = 10.0, scale: Any = 1.0, input_scale: Any = 1.0
+    ) -> RBFNetwork:
         """A full grid: ``per_axis`` points per input between low and high (per input or one)."""
         lo = np.broadcast_to(np.asarray(low, dtype=float), (dim,))
         hi = np.broadcast_to(np.asarray(high, dtype=float), (dim,))
@@ -223,7 +256,7 @@ class RBFNetwork:
             np.linspace(lo[j], hi[j], per_axis) if per_axis > 1 else np.array([0.5 * (lo[j] + hi[j])])
             for j in range(dim)
         ]
-        return cls(centres=np.array(list(itertools.product(*axes))), eta=eta, scale=scale)
+        return cls(centres=np.array(list(itertools.product(*axes))), eta=eta, scale=scale, input_scale=input_scale)
 
     @classmethod
     def random(
@@ -274,11 +307,14 @@ class RBFNetwork:
         x = np.asarray(X, dtype=float)
         if x.shape[-1] != self.dim:
             raise ConfigurationError(f"RBF input must have {self.dim} entries, got shape {x.shape}")
-        S = _basis_rows(self.record(1, 1.0, 0.0), c_array(x.reshape(-1, self.dim)))
+        S = _basis_rows(self.record(1, 1.0, 0.0, input_scale=False), c_array(x.reshape(-1, self.dim)))
         return S[0] if x.ndim == 1 else S.reshape(x.shape[:-1] + (self.nodes,))
 
-    def record(self, n: int, gamma: Any, sigma: Any, *, name: str = "network") -> NetworkRecord:
-        """The kernels' record with Gamma_i and sigma_i of the update law, for n joints."""
+    def record(
+        self, n: int, gamma: Any, sigma: Any, *, name: str = "network", input_scale: bool = True
+    ) -> NetworkRecord:
+        """The kernels' record with Gamma_i and sigma_i of the update law, for n joints (without
+        the per-joint input scales when ``input_scale`` is False)."""
         c, eta2, sc = self.arrays()
         g = per_joint(f"{name} gamma", gamma, n, positive=True)
         sg = per_joint(f"{name} sigma", sigma, n, nonneg=True)
@@ -291,9 +327,14 @@ class RBFNetwork:
             grid = 1 if index.ndim == 1 else 0
             counts = index[1:] if grid else np.zeros(1)
             index = np.zeros((1, d)) if grid else index
-        arrays = (c_array(c), c_array(1.0 / eta2), c_array(1.0 / sc), c_array(g), c_array(sg), c_array(values))
+        r = np.asarray(self.input_scale if input_scale else 1.0, dtype=float)
+        if r.ndim == 2 and r.shape[0] != n:
+            raise ConfigurationError(f"{name} input_scale has {r.shape[0]} rows, one per joint: expected {n}")
+        scaled = 0 if np.all(r == 1.0) else 1
+        inv_in = c_array(1.0 / np.broadcast_to(r, (n, 4)))
+        arrays = (c_array(c), c_array(1.0 / eta2), c_array(1.0 / sc), c_array(g), c_array(sg), c_array(values), inv_in)
         ints = (c_int_array(inputs), c_int_array(index), c_int_array(counts))
-        return _network_record(N, d, arrays, 0 if fac is None else 1, grid, ints)
+        return _network_record(N, d, arrays, 0 if fac is None else 1, grid, ints, scaled)
 
 
 def _factorisation(c: np.ndarray, eta2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:

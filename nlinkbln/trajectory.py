@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 from numba.experimental import structref
 
-from ._checks import as_tuple, per_joint
+from ._checks import as_tuple, check_kind, per_joint
 from ._records import FP, INT, Record, RecordProxy, address, c_array, keep
 from ._serial import register
 from .exceptions import ConfigurationError
@@ -28,6 +28,8 @@ RefTriple = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 #: reference kinds (ReferenceRecord.kind)
 REF_SINE, REF_QUINTIC, REF_EXTERNAL = 0, 1, 2
+#: the kinds the kernels dispatch on (a class with another kind is refused at construction)
+REF_KINDS = frozenset((REF_SINE, REF_QUINTIC, REF_EXTERNAL))
 
 
 @structref.register
@@ -106,6 +108,10 @@ class Reference:
     """Base of the references: ``ref(t, n)`` returns (q_d, q_d', q_d'') each of shape (n,)."""
 
     kind: int = REF_EXTERNAL
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> Reference:
+        check_kind(cls, REF_KINDS, "reference")
+        return super().__new__(cls)
 
     def table(self, n: int) -> np.ndarray:
         """The parameter matrix the kernel reads."""

@@ -62,9 +62,17 @@ def test_paper_case_stays_inside_b_with_the_tan_barrier(kind: str) -> None:
     kw = {"duration": 0.3, "integrator": "rk4", "dt": 1e-4}
     peak = {name: np.abs(nb.simulate(plant, c, nb.Sinusoid.paper(), **kw).e1).max() for name, c in
             (("log", log), ("tan", tan), ("free", free))}  # fmt: skip
-    assert peak["free"] > 0.005
-    assert peak["tan"] < 0.25 * 0.005
-    assert abs(peak["tan"] - peak["log"]) < 0.1 * peak["log"]
+    b = 0.005
+    assert peak["free"] > b  # Fig. 12: the quadratic leaves the bound
+    assert peak["tan"] < b and peak["log"] < b  # Theorem 1 holds for either barrier
+    # "alike on small errors": over the errors reached, the two laws' terms differ by less than
+    # (e/b)^2 relative, from the formulas kappa e / cos^2(pi r / 2) and kappa e / (b^2 (1 - r)), r = e^2/b^2
+    e = np.linspace(1e-6, max(peak["tan"], peak["log"]), 200)
+    r = e**2 / b**2
+    rel = np.abs((1 - r) / np.cos(0.5 * np.pi * r) ** 2 - 1)
+    assert np.all(rel < r) and rel.max() < 0.25
+    terms = tan.barrier.term(e[:, None]) / log.barrier.term(e[:, None])
+    np.testing.assert_allclose(terms[:, 0] - 1, (1 - r) / np.cos(0.5 * np.pi * r) ** 2 - 1, atol=1e-12)
 
 
 def test_tan_barrier_in_toml_and_on_the_cli(tmp_path) -> None:

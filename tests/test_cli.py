@@ -112,18 +112,30 @@ def test_toml_round_trip_gives_the_same_run(
     assert run(capsys, "simulate", "--config", str(cfg), "--print-config")[1] == out
 
 
-def test_switching_controller_keeps_settings(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = run(capsys, "simulate", "--controller", "output-feedback", "--k1", "7", "--print-config")
-    cfg = tmp_path / "of.toml"
-    cfg.write_text(out)
-    code, out, _ = run(capsys, "simulate", "--config", str(cfg), "--controller", "state-feedback", "--print-config")
-    c = nb.Experiment.from_toml(out).controller
-    assert type(c) is nb.StateFeedback and c.k1 == 7.0
-    code, out, _ = run(capsys, "simulate", "--controller", "pd", "--print-config")
-    cfg.write_text(out)
-    code, out, _ = run(capsys, "simulate", "--config", str(cfg), "--controller", "model-based", "--print-config")
-    c = nb.Experiment.from_toml(out).controller
-    assert type(c) is nb.ModelBased and c.constrained
+@pytest.mark.parametrize("robot", ["paper-2dof", "ur5"])
+def test_switching_controller_keeps_settings(robot: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--config X --controller KIND: the controller is the robot's design for KIND (issue 19.8: it kept
+    the old kind's fields, the paper's on ur5); the plant, reference and run settings stay."""
+    from nlinkbln.experiment import generic_defaults
+    from nlinkbln.paper import paper_controller
+
+    for old, new in (("output-feedback", "state-feedback"), ("pd", "model-based")):
+        args = ("--robot", robot, "--controller", old, "--deadzone", "linear", "--duration", "0.3")
+        code, out, _ = run(capsys, "simulate", *args, "--print-config")
+        cfg = tmp_path / f"{old}.toml"
+        cfg.write_text(out)
+        base = nb.Experiment.from_toml(out)
+        code, out, _ = run(capsys, "simulate", "--config", str(cfg), "--controller", new, "--print-config")
+        got = nb.Experiment.from_toml(out)
+        design = (
+            paper_controller(new)
+            if robot == "paper-2dof"
+            else generic_defaults(nb.load_robot(robot), controller=new).controller
+        )
+        assert got.controller == design
+        assert (got.deadzone, got.reference, got.duration, got.disturbance) == (
+            base.deadzone, base.reference, 0.3, base.disturbance,
+        )  # fmt: skip
 
 
 def _write(tmp_path: Path, name: str, text: str) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -54,3 +55,22 @@ def test_a_loop_on_mujoco_follows_the_pinocchio_plant(robots: dict[str, nb.Robot
     for r in runs:
         assert r["status"] == "completed" and np.abs(r["e1"]).max() < ctrl.bound(plant.n).min()
     np.testing.assert_allclose(runs[1]["q"], runs[0]["q"], atol=1e-3 * ctrl.bound(plant.n).min())
+
+
+def test_mujoco_writes_no_log_into_the_working_folder(
+    robots: dict[str, nb.RobotModel], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Issue 19.15: MuJoCo's own warning handler appends to MUJOCO_LOG.TXT in the working folder;
+    once nlinkbln has loaded MuJoCo its warnings are Python warnings."""
+    import mujoco
+
+    monkeypatch.chdir(tmp_path)
+    MujocoPlant(nb.Plant(robots["paper-2dof"]))
+    m = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><body><joint type="hinge"/><geom size="0.1"/></body></worldbody></mujoco>'
+    )
+    d = mujoco.MjData(m)
+    d.qvel[0] = float("nan")
+    with pytest.warns(UserWarning, match="MuJoCo: Nan, Inf or huge value in QVEL"):
+        mujoco.mj_step(m, d)
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()

@@ -47,16 +47,25 @@ def test_the_package_sets_it_before_numba_reads_it(tmp_path: Path) -> None:
 def test_cached_kernels_are_stamped_with_the_whole_package() -> None:
     """A stage kernel inlines other modules' functions; numba's own stamp (its file's hash) would
     keep stale machine code after an edit of, say, a barrier. Ours is the hash of every module."""
+    import hashlib
+    from pathlib import Path
+
     from numba import njit
 
+    import nlinkbln
     from nlinkbln._numba_cache import code_hash
     from nlinkbln.controllers.rbf_blf import rbf_stage
     from nlinkbln.deadzone import dz_inverse
 
+    # the stamp is the hash of every module of the package, computed here from its definition
+    pkg = Path(nlinkbln.__file__).resolve().parent
+    h = hashlib.sha256()
+    for f in sorted(pkg.rglob("*.py")):
+        h.update(str(f.relative_to(pkg)).encode() + b"\0" + f.read_bytes() + b"\0")
     for kernel in (rbf_stage, dz_inverse):
         locator = kernel._cache._impl.locator
         assert type(locator).__name__ == "PackageLocator"
-        assert locator.get_source_stamp() == code_hash()
+        assert locator.get_source_stamp() == h.hexdigest()[:16] == code_hash()
 
     def outside(x):  # a function of this test file: numba's own locator keeps it
         return x

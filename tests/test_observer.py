@@ -30,8 +30,18 @@ def test_estimate_converges_to_the_derivative(lam: tuple[float, ...]) -> None:
         err.append(np.abs(obs.estimate(pi) - dx[k + 1]))
     err = np.array(err)
     # after the transient the error is O(eps): here below 3 % of the signal's slope
-    assert err[t[1:] > 0.2].max() < 0.1
-    assert err[t[1:] > 0.2].max() < err[:20].max() or err[:20].max() < 0.1
+    late = err[t[1:] > 0.2].max()
+    assert late < 0.1
+    # and it is the observer's O(eps) error: half the eps, about half the error (an exact step, so
+    # no discretisation error enters)
+    fast = nb.HighGainObserver(eps=5e-4, lam=lam)
+    pi = fast.initial_state(x[0])
+    err2 = []
+    for k in range(t.size - 1):
+        pi = fast.exact_step(pi, x[k], x[k + 1], dt)
+        err2.append(np.abs(fast.estimate(pi) - dx[k + 1]))
+    ratio = np.array(err2)[t[1:] > 0.2].max() / late
+    assert 0.3 < ratio < 0.7
 
 
 def test_exact_step_equals_continuous_solution() -> None:

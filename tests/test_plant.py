@@ -138,9 +138,13 @@ def test_model_error_perturbs_the_plant_not_the_controller(paper_robot: nb.Robot
     assert np.all(np.abs(m1 / m0 - 1) <= 0.3) and np.any(m1 != m0)
     np.testing.assert_array_equal(m1, [again.true_robot.model.inertias[k].mass for k in (1, 2)])
     assert paper_robot.model.inertias[1].mass == 1.0  # the nominal model is untouched
-    a = nb.simulate(exact, nb.ModelBased(), duration=1.0)
-    b = nb.simulate(wrong, nb.ModelBased(), duration=1.0)
-    assert b.rms_e1(after=0.5)[0] > 1.5 * a.rms_e1(after=0.5)[0]  # the law's model is now wrong (7.0e-5 vs 4.1e-5)
+    # without a disturbance, started on the reference (q' = q_d'(0)), the model-based law cancels an
+    # exact plant: e1 stays at 0 (to the integrator's tolerance); with the wrong inertias it cannot
+    calm = {"disturbance": nb.Disturbance.none(), "deadzone": nb.NoDeadzone(), "saturation": False}
+    run = {"duration": 1.0, "dq0": nb.Sinusoid.paper()(0.0, 2)[1]}
+    a = nb.simulate(nb.Plant(paper_robot, **calm), nb.ModelBased(), **run)
+    b = nb.simulate(nb.Plant(paper_robot, model_error=0.3, model_error_seed=4, **calm), nb.ModelBased(), **run)
+    assert np.abs(a.e1).max() < 1e-9 and np.abs(b.e1).max() > 1e-6
     # evaluate() integrates the true plant: the same torque gives another q''
     qd = nb.Sinusoid.paper()(0.2, 2)[0]
     args = dict(t=0.2, q=qd + [0.001, 0.0], dq=[0.0, 0.0])

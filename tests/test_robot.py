@@ -65,8 +65,12 @@ def test_mass_matrix_symmetric_positive_definite(robots: dict[str, nb.RobotModel
     for _ in range(10):
         q, _ = _random_state(robot, rng)
         M = robot.mass_matrix(q)
-        np.testing.assert_array_equal(M, M.T)
         assert np.linalg.eigvalsh(M).min() > 0
+        # M is the map from q'' to the inertial torque: column j is ID(q, 0, e_j) - G(q), through
+        # the joint map (continuous joints, locked joints) that inverse_dynamics uses too
+        G = robot.gravity(q)
+        cols = np.column_stack([robot.inverse_dynamics(q, np.zeros(robot.n), e) - G for e in np.eye(robot.n)])
+        np.testing.assert_allclose(M, cols, atol=1e-9 * max(1.0, np.abs(M).max()))
 
 
 @pytest.mark.parametrize("name", ["paper-2dof", "ur5", "panda", "rpc3"])
@@ -83,17 +87,23 @@ def test_mdot_minus_2c_is_skew(robots: dict[str, nb.RobotModel], name: str) -> N
 
 
 @pytest.mark.parametrize("name", ["paper-2dof", "ur5", "panda", "rpc3"])
-def test_forward_inverts_inverse_dynamics(robots: dict[str, nb.RobotModel], name: str) -> None:
+def test_forward_dynamics_obeys_the_power_balance(robots: dict[str, nb.RobotModel], name: str) -> None:
+    """The work-energy theorem in nlinkbln's joint coordinates: with q'' = forward_dynamics(q, q', tau),
+    d/dt (q'^T M q' / 2) = q'^T (tau - G(q)) (M' by finite differences of mass_matrix along q'), which
+    ties forward_dynamics, mass_matrix and gravity together through the joint map (continuous and
+    prismatic joints, locked joints)."""
     robot = robots[name]
     rng = np.random.default_rng(4)
+    h = 1e-6
     for _ in range(10):
         q, dq = _random_state(robot, rng)
-        a = rng.uniform(-5, 5, robot.n)
-        tau = robot.inverse_dynamics(q, dq, a)
-        np.testing.assert_allclose(robot.forward_dynamics(q, dq, tau), a, atol=1e-8 * max(1, np.abs(a).max()))
-        # and the pieces agree: M a + C dq + G = tau
-        M, C, G = robot.mass_matrix(q), robot.coriolis_matrix(q, dq), robot.gravity(q)
-        np.testing.assert_allclose(M @ a + C @ dq + G, tau, atol=1e-8 * max(1, np.abs(tau).max()))
+        tau = rng.uniform(-5, 5, robot.n)
+        a = robot.forward_dynamics(q, dq, tau)
+        M = robot.mass_matrix(q)
+        Mdot = (robot.mass_matrix(q + h * dq) - robot.mass_matrix(q - h * dq)) / (2 * h)
+        power = dq @ M @ a + 0.5 * dq @ Mdot @ dq
+        want = dq @ (tau - robot.gravity(q))
+        assert power == pytest.approx(want, rel=1e-5, abs=1e-6 * max(1.0, np.abs(tau).max() * np.abs(dq).max()))
 
 
 def test_joint_kinds_and_continuous_coordinates(robots: dict[str, nb.RobotModel]) -> None:

@@ -96,10 +96,13 @@ def test_a_stage_outside_the_barrier_is_a_step_failure_not_a_violation(plant: nb
 def test_unconstrained_runs_on_unless_asked_to_stop(plant: nb.Plant) -> None:
     ctrl = nb.StateFeedback().unconstrained()  # violates b = 0.005 at t = 0.036 s (Fig. 12)
     u = nb.simulate(plant, ctrl, duration=0.1)
-    assert u.status == "completed" and u.violated() and 0.02 < u.first_violation_time() < 0.05
+    assert u.status == "completed" and u.t_end == 0.1 and u.violated()
+    k = int(np.argmax(np.any(np.abs(u.e1) >= 0.005, axis=1)))  # the first record at or past b
+    assert u.first_violation_time() == u.t[k]
     s = nb.simulate(plant, ctrl, duration=0.1, stop_on_violation=True)
-    assert s.status == "constraint_violated" and s.t_end == pytest.approx(u.first_violation_time())
-    assert np.abs(s.e1[-1]).max() >= 0.005 and np.abs(s.e1[:-1]).max() < 0.005
+    # stopping ends the same run at that record, and changes nothing before it
+    assert s.status == "constraint_violated" and s.t_end == u.t[k] and s.t.size == k + 1
+    np.testing.assert_array_equal(s.q, u.q[: k + 1])
     with pytest.raises(nb.ConfigurationError, match="stop_on_violation=False needs an unconstrained"):
         nb.simulate(plant, nb.StateFeedback(), duration=0.1, stop_on_violation=False)
 

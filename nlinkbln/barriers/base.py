@@ -8,7 +8,7 @@ import numpy as np
 from numba import njit
 from numba.experimental import structref
 
-from .._checks import as_tuple, per_joint
+from .._checks import as_tuple, check_kind, per_joint
 from .._records import FP, INT, Record, RecordProxy, address, c_array, keep
 from ..exceptions import ConfigurationError
 
@@ -64,6 +64,12 @@ class Barrier:
     constrained: ClassVar[bool]
     b: Any
     weight: Any
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> Barrier:
+        from .kernels import KINDS
+
+        check_kind(cls, KINDS, "barrier")
+        return super().__new__(cls)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "b", as_tuple(self.b))

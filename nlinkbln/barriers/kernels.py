@@ -7,6 +7,9 @@ from numba import njit
 
 from . import log, quadratic, tan
 
+#: the kinds the dispatch below has a branch for (a barrier of another kind is refused at construction)
+KINDS = frozenset((log.KIND, tan.KIND, quadratic.KIND))
+
 
 @njit(cache=True, inline="always")
 def barrier_term(bar, i, e1):

@@ -61,7 +61,8 @@ class Controller:
 
     @property
     def constrained(self) -> bool:
-        """True with the log barrier of eq. (15)."""
+        """True when the barrier is a constraint (V1 infinite at |e1_i| = b_i: the log barrier of
+        eq. (15), the tan barrier), False for the quadratic."""
         return bool(self.barrier.constrained)
 
     @property
@@ -133,12 +134,15 @@ class Controller:
         return to_plain(self)
 
     # helpers for subclasses
-    def _gains(self, n: int, k1: Any, K2: Any, *, e2_gain: Any = None) -> tuple[np.ndarray, np.ndarray]:
-        """k1 (n,) and K2 (n, n), checked, with the warning when K2 breaks the proof's condition."""
+    def _gains(
+        self, n: int, k1: Any, K2: Any, *, e2_gain: Any = None, names: tuple[str, str] = ("k1", "K2")
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """k1 (n,) and K2 (n, n), checked (errors name them as ``names``), with the warning when K2
+        breaks the proof's condition."""
         if not isinstance(self.barrier, Barrier):
             raise ConfigurationError(f"barrier must be a Barrier (LogBarrier, Quadratic, ...), got {self.barrier!r}")
-        k1v = per_joint("k1", k1, n, positive=True)
-        K2m = gain_matrix("K2", K2, n)
+        k1v = per_joint(names[0], k1, n, positive=True)
+        K2m = gain_matrix(names[1], K2, n)
         c = np.ones(n) if e2_gain is None else np.asarray(e2_gain, dtype=float)
         lam_min = float(np.linalg.eigvalsh(K2m - self.k2_margin * np.diag(c)).min())
         if self.k2_margin and lam_min <= 0:

@@ -177,7 +177,7 @@ class PDGravity(Controller):
 
     def law(self, plant: Any) -> LawRecord:  # noqa: D102
         n = plant.n
-        k1, kd = self._gains(n, np.ones(n), self.kd)  # k1 only forms the reported e2
+        k1, kd = self._gains(n, np.ones(n), self.kd, names=("k1", "kd"))  # k1 only forms the reported e2
         arrays = (c_array(k1), c_array(gain_matrix("kp", self.kp, n)), c_array(kd))
         bar = Quadratic(self.barrier.b, self.barrier.weight).record(n)
         return keep(_new_pd_law(*arrays, bar), arrays, bar)
