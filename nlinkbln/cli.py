@@ -11,8 +11,8 @@ import argparse
 import json
 import os
 import sys
-import warnings
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any

@@ -21,8 +21,8 @@ damping -d q' is MuJoCo's own ``dof_damping``, integrated inside its steps.
 from __future__ import annotations
 
 import math
-import xml.etree.ElementTree as ET
 import warnings
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from typing import Any
 

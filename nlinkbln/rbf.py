@@ -63,7 +63,21 @@ NETWORK_T = NetworkType(
 
 @njit(cache=True)
 def _new_network(
-    nodes, dim, centres, inv_eta2, inv_scale, gamma, sigma, factored, grid, values, inputs, index, counts, scaled, inv_in
+    nodes,
+    dim,
+    centres,
+    inv_eta2,
+    inv_scale,
+    gamma,
+    sigma,
+    factored,
+    grid,
+    values,
+    inputs,
+    index,
+    counts,
+    scaled,
+    inv_in,
 ):
     r = structref.new(NETWORK_T)
     r.nodes, r.dim, r.centres, r.inv_eta2, r.inv_scale = (
@@ -243,7 +257,15 @@ class RBFNetwork:
 
     @classmethod
     def grid(
-        cls, dim: int, per_axis: int, low: Any, high: Any, *, eta: float = 10.0, scale: Any = 1.0, input_scale: Any = 1.0
+        cls,
+        dim: int,
+        per_axis: int,
+        low: Any,
+        high: Any,
+        *,
+        eta: float = 10.0,
+        scale: Any = 1.0,
+        input_scale: Any = 1.0,
     ) -> RBFNetwork:
         """A full grid: ``per_axis`` points per input between low and high (per input or one)."""
         lo = np.broadcast_to(np.asarray(low, dtype=float), (dim,))
