@@ -204,3 +204,18 @@ def test_run_loop_says_what_happened(paper_robot: nb.RobotModel) -> None:
 def test_runtime_is_a_top_level_name() -> None:
     """Issue 19.5."""
     assert nb.Runtime is Runtime and "Runtime" in nb.__all__
+
+
+@pytest.mark.parametrize("kind", ["model-based", "state-feedback"])
+def test_the_runtime_follows_simulate_on_ur5(kind: str) -> None:
+    """The generic robot too: ur5 under its defaults (a Sinusoid around its nominal pose, started on
+    it), driven at 10 kHz, follows simulate() within 1 % of b over 0.2 s."""
+    exp = nb.Experiment.for_robot("ur5", controller=kind)
+    plant, ctrl, ref = exp.build()
+    n = plant.n
+    q0, dq0 = ref(0.0, n)[0], np.asarray(exp.dq0, dtype=float)
+    s = nb.simulate(plant, ctrl, ref, duration=0.2, integrator="rk4", dt=1e-4, q0=q0, dq0=dq0)
+    out = run_loop(Runtime(plant, ctrl, ref, dt=1e-4), HeldTorquePlant(plant), q0=q0, dq0=dq0, duration=0.2)
+    assert out["status"] == "completed", out["message"]
+    b = ctrl.bound(n)
+    assert np.abs(out["q"] - s.q).max() < 0.01 * b.min()
