@@ -47,7 +47,12 @@ def positive_scalar(name: str, value: Any) -> float:
 
 def gain_matrix(name: str, value: Any, n: int) -> np.ndarray:
     """A scalar, a length-n diagonal or an (n, n) symmetric positive definite matrix."""
-    a = np.asarray(value, dtype=float)
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigurationError(
+            f"{name} must be a number, {n} numbers or an {n}x{n} matrix (rows of equal length), got {value!r}"
+        ) from None
     if a.ndim <= 1:
         return np.diag(per_joint(name, a, n, positive=True))
     if a.shape != (n, n):
@@ -104,3 +109,10 @@ def check_kind(cls: type, kinds: Any, what: str) -> None:
             f"{cls.__name__}: {what} kind {kind!r} has no branch in the kernels (known: "
             f"{', '.join(str(k) for k in sorted(kinds))}); use one of the built-in kinds or subclass one of them"
         )
+
+
+def check_seed(name: str, value: Any) -> int:
+    """A whole number >= 0 (a random generator's seed)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ConfigurationError(f"{name} must be a whole number >= 0, got {value!r}")
+    return int(value)

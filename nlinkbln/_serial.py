@@ -37,14 +37,26 @@ def to_plain(obj: Any) -> Any:
     return obj
 
 
+def _default(f: dataclasses.Field) -> Any:
+    """A field's default value (None when it has none)."""
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
+
+
 def from_plain(d: Any, *, where: str = "config") -> Any:
     """Inverse of :func:`to_plain` for dicts that carry a registered ``type``."""
     if isinstance(d, dict) and "type" in d:
         name = d["type"]
+        if not isinstance(name, str):
+            raise ConfigurationError(f"{where}.type: expected a type name (a string), got {name!r}")
         cls = _REGISTRY.get(name)
         if cls is None:
             raise ConfigurationError(f"{where}: unknown type {name!r}; known: {', '.join(sorted(_REGISTRY))}")
-        names = {f.name for f in dataclasses.fields(cls)}
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        names = set(fields)
         kwargs = {}
         for k, v in d.items():
             if k == "type":
@@ -54,10 +66,17 @@ def from_plain(d: Any, *, where: str = "config") -> Any:
                     f"{where}: {name} has no setting {k!r}; its settings are {', '.join(sorted(names))}"
                 )
             kwargs[k] = from_plain(v, where=f"{where}.{k}")
+            default = _default(fields[k])
+            if dataclasses.is_dataclass(default) and not dataclasses.is_dataclass(kwargs[k]):
+                raise ConfigurationError(
+                    f"{where}.{k}: expected a table with a 'type' key (like {type(default).__name__}), got {v!r:.80}"
+                )
         try:
             return cls(**kwargs)
-        except TypeError as exc:
-            raise ConfigurationError(f"{where}: {exc}") from None
+        except ConfigurationError:
+            raise
+        except (TypeError, ValueError) as exc:
+            raise ConfigurationError(f"{where}: {' '.join(str(exc).split())[:160]}") from None
     if isinstance(d, list):
         return tuple(from_plain(v, where=where) for v in d)
     return d

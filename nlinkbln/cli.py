@@ -268,6 +268,18 @@ def _show_warning(message: Warning | str, category: type[Warning], *args: Any, *
     print(f"nlinkbln: warning: {' '.join(str(message).split())}", file=sys.stderr)
 
 
+def _read_text(path: Path, what: str) -> str:
+    """A text file's contents as UTF-8, or one line saying why not."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigurationError(
+            f"{what} {str(path)!r} is not UTF-8 text (byte {exc.start}: {exc.reason}); save it as UTF-8"
+        ) from None
+    except OSError as exc:
+        raise ConfigurationError(f"{what} {str(path)!r} cannot be read: {exc.strerror}") from None
+
+
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
 
@@ -283,7 +295,7 @@ def _experiment(args: argparse.Namespace) -> Any:
     if args.config is not None:
         if not args.config.is_file():
             raise ConfigurationError(f"config file {str(args.config)!r} does not exist")
-        exp = Experiment.from_toml(args.config.read_text(), where=str(args.config))
+        exp = Experiment.from_toml(_read_text(args.config, "config file"), where=str(args.config))
         if args.robot is not None:
             exp = dataclasses.replace(exp, robot=args.robot)
         if args.lock is not None or args.unlock is not None:
@@ -603,7 +615,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if not args.sweep_file.is_file():
             raise ConfigurationError(f"sweep file {str(args.sweep_file)!r} does not exist")
         try:
-            spec = tomllib.loads(args.sweep_file.read_text())
+            spec = tomllib.loads(_read_text(args.sweep_file, "sweep file"))
         except tomllib.TOMLDecodeError as exc:
             raise ConfigurationError(f"{args.sweep_file}: not valid TOML ({exc})") from None
         unknown = sorted(
@@ -618,7 +630,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if config is not None:
         if not config.is_file():
             raise ConfigurationError(f"config file {str(config)!r} does not exist")
-        exp = Experiment.from_toml(config.read_text(), where=str(config))
+        exp = Experiment.from_toml(_read_text(config, "config file"), where=str(config))
     else:
         exp = Experiment.for_robot(
             args.robot or spec.get("robot", "paper-2dof"),

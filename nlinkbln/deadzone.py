@@ -322,7 +322,7 @@ class NonlinearDeadzone(Deadzone):
     def __post_init__(self) -> None:
         object.__setattr__(self, "b_r", as_tuple(self.b_r))
         object.__setattr__(self, "b_l", as_tuple(self.b_l))
-        _check_breakpoints(self.b_r, self.b_l)
+        _check_breakpoints(self.b_r, self.b_l, 0.5 * TAU_TABLE_MAX)
 
     def params(self, n: int) -> np.ndarray:  # noqa: D102
         P = np.ones((4, n))
@@ -336,8 +336,18 @@ class NonlinearDeadzone(Deadzone):
         return np.ascontiguousarray(np.stack([t[:k] for t in tables]))
 
 
-def _check_breakpoints(b_r: Any, b_l: Any) -> None:
-    br, bl = np.asarray(b_r, dtype=float), np.asarray(b_l, dtype=float)
+def _check_breakpoints(b_r: Any, b_l: Any, limit: float = 1e9) -> None:
+    """b_r > 0 > b_l (Assumption 3), finite, and both within ``limit`` [N m]."""
+    try:
+        br, bl = np.asarray(b_r, dtype=float), np.asarray(b_l, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigurationError(
+            f"deadzone breakpoints must be numbers, got b_r = {b_r!r:.60}, b_l = {b_l!r:.60}"
+        ) from None
+    if np.any(np.abs(br) > limit) or np.any(np.abs(bl) > limit):
+        raise ConfigurationError(
+            f"deadzone breakpoints must lie within +-{limit:g} N m (the tabulated range), got b_r = {b_r!r}, b_l = {b_l!r}"
+        )
     if np.any(~np.isfinite(br)) or np.any(br <= 0):
         raise ConfigurationError(f"deadzone b_r must be > 0 (Assumption 3), got {b_r!r}")
     if np.any(~np.isfinite(bl)) or np.any(bl >= 0):

@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 from numba.experimental import structref
 
-from ._checks import as_tuple, per_joint, positive_scalar
+from ._checks import as_tuple, check_seed, per_joint, positive_scalar
 from ._records import FLOAT, FP, INT, Record, RecordProxy, address, c_array, keep
 from ._serial import register
 from .exceptions import ConfigurationError
@@ -86,6 +86,10 @@ def _sample(dis, ts, n):
     return out
 
 
+#: The most held noise samples a run may draw (all joints together).
+MAX_NOISE_SAMPLES = 50_000_000
+
+
 @register
 @dataclass(frozen=True)
 class Disturbance:
@@ -123,6 +127,7 @@ class Disturbance:
         if not (np.isfinite(self.noise_std) and self.noise_std >= 0):
             raise ConfigurationError(f"disturbance noise_std must be >= 0, got {self.noise_std!r}")
         positive_scalar("disturbance noise_dt", self.noise_dt)
+        check_seed("disturbance seed", self.seed)
 
     @classmethod
     def paper(cls, *, noise_std: float = 0.0, seed: int = 0) -> Disturbance:
@@ -148,7 +153,12 @@ class Disturbance:
         """The held noise samples covering [0, duration], shape (m, n); (0, n) without noise."""
         if self.noise_std == 0.0:
             return np.zeros((0, n))
-        m = int(math.ceil(duration / self.noise_dt)) + 2
+        m = math.ceil(duration / self.noise_dt) + 2
+        if m * n > MAX_NOISE_SAMPLES:
+            raise ConfigurationError(
+                f"disturbance noise_dt = {self.noise_dt:g} s over {duration:g} s needs {m:.3g} samples per joint, "
+                f"beyond the budget of {MAX_NOISE_SAMPLES:g} in all; raise noise_dt or shorten the run"
+            )
         return np.random.default_rng(self.seed).normal(0.0, self.noise_std, size=(m, n))
 
     def __call__(self, t: Any, n: int, *, duration: float | None = None) -> np.ndarray:

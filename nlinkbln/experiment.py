@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ._checks import positive_scalar
+from ._checks import check_seed, positive_scalar
 from ._serial import from_plain, to_plain
 from .barriers import LogBarrier, Quadratic
 from .controllers import CONTROLLERS, ModelBased, OutputFeedback, PDGravity, StateFeedback
@@ -130,6 +130,23 @@ class Experiment:
             raise ConfigurationError(f"reference must be a reference table with a type, got {self.reference!r}")
         if isinstance(self.locked_joints, str):
             self.locked_joints = (self.locked_joints,)
+        lj = self.locked_joints
+        ok = (isinstance(lj, (list, tuple)) and all(isinstance(j, str) for j in lj)) or (
+            isinstance(lj, dict)
+            and all(isinstance(k, str) and (v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)
+                    and math.isfinite(v))) for k, v in lj.items())
+        )  # fmt: skip
+        if not ok:
+            raise ConfigurationError(
+                f"locked_joints must be a list of joint names or a table name = position, got {lj!r}"
+            )
+        check_seed("model_error_seed", self.model_error_seed)
+        if self.record_every is not None and (
+            isinstance(self.record_every, bool) or not isinstance(self.record_every, int) or self.record_every < 1
+        ):
+            raise ConfigurationError(f"record_every must be a whole number >= 1, got {self.record_every!r}")
+        if not isinstance(self.robot, str) or not self.robot:
+            raise ConfigurationError(f"robot must be a name or a URDF path, got {self.robot!r}")
 
     # ------------------------------------------------------------- defaults
     @classmethod

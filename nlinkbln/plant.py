@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 from numba.experimental import structref
 
-from ._checks import per_joint
+from ._checks import check_seed, per_joint
 from ._integrate import N_OUT, NONFINITE
 from ._records import FP, INT, IP, Record, RecordProxy, address, c_array, c_int_array, keep
 from .deadzone import DEADZONE_T, Deadzone, NonlinearDeadzone, deadzone_output
@@ -155,6 +155,7 @@ class Plant:
         self.disturbance.params(n)
         if not (isinstance(self.model_error, (int, float)) and 0.0 <= float(self.model_error) < 1.0):
             raise ConfigurationError(f"model_error must be in [0, 1), got {self.model_error!r}")
+        check_seed("model_error_seed", self.model_error_seed)
         self.true_robot = (
             self.robot
             if self.model_error == 0

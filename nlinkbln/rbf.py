@@ -228,9 +228,14 @@ class RBFNetwork:
     input_scale: Any = 1.0
 
     def __post_init__(self) -> None:
-        c = np.asarray(self.centres, dtype=float)
+        try:
+            c = np.asarray(self.centres, dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigurationError("RBF centres must be an (N, d) array of numbers (rows of equal length)") from None
         if c.ndim != 2 or c.shape[0] == 0:
             raise ConfigurationError(f"RBF centres must be an (N, d) array with N >= 1, got shape {c.shape}")
+        if not np.all(np.isfinite(c)):
+            raise ConfigurationError("RBF centres must be finite numbers; found NaN or inf")
         eta = np.asarray(self.eta, dtype=float)
         if eta.ndim > 1 or (eta.ndim == 1 and eta.size != c.shape[0]) or np.any(~np.isfinite(eta)) or np.any(eta <= 0):
             raise ConfigurationError(

@@ -12,7 +12,6 @@ import importlib.resources
 import math
 import os
 import sys
-import xml.etree.ElementTree as ET
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -152,16 +151,20 @@ class RobotModel:
                 no mass, an unknown locked joint. Each names the file and the joint.
         """
         urdf = Path(path).expanduser()
-        if urdf.is_dir():
+        try:
+            is_dir, is_file = urdf.is_dir(), urdf.is_file()
+        except (OSError, ValueError) as exc:  # a name too long for the file system, a NUL byte
+            why = getattr(exc, "strerror", None) or _one_line(exc)[:120]
+            raise RobotModelError(f"URDF path {str(urdf)[:80]!r}... cannot be read: {why}") from None
+        if is_dir:
             raise RobotModelError(f"{str(urdf)!r} is a directory; give the path of a .urdf file inside it")
-        if not urdf.is_file():
+        if not is_file:
             raise RobotModelError(
                 f"URDF file {str(urdf)!r} does not exist; give a path to a .urdf file, "
                 f"a built-in name ({', '.join(BUILTIN_ROBOTS)}) or an example-robot-data name"
             )
-        _check_urdf_xml(urdf)
         dirs = tuple(package_dirs) or _default_package_dirs(urdf)
-        report = inspect_urdf(urdf, dirs)
+        report = inspect_urdf(urdf, dirs)  # checks the XML and the tree before anything walks it
         if report.no_limit:
             name = report.no_limit[0]
             jtype = report.joint_types[name]
@@ -560,7 +563,11 @@ def load_robot(
     kw: dict[str, Any] = {"unlocked": unlocked, "also_locked": also_locked}
     if s in BUILTIN_ROBOTS:
         return RobotModel.builtin(s, locked_joints=locked_joints, **kw)
-    if s.lower().endswith((".urdf", ".xml")) or os.sep in s or Path(s).exists():
+    try:
+        exists = Path(s).exists()
+    except (OSError, ValueError):
+        exists = True  # from_urdf names the problem
+    if s.lower().endswith((".urdf", ".xml")) or os.sep in s or exists:
         return RobotModel.from_urdf(s, locked_joints=() if locked_joints is None else locked_joints, **kw)
     return RobotModel.from_example_robot_data(s, locked_joints=locked_joints, **kw)
 
@@ -576,54 +583,6 @@ def _rotation_z_to(d: np.ndarray) -> np.ndarray:
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
-
-
-def _parse_xml(urdf: Path) -> ET.Element:
-    """Parse the URDF's XML; tolerate namespace prefixes that are used but never declared.
-
-    Published URDFs carry attributes and elements such as ``drake:acceleration`` without an
-    ``xmlns:drake`` declaration; urdfdom ignores them, a strict XML parser refuses the file. Such prefixes
-    are declared on the root element before parsing, so the file reads as urdfdom reads it.
-    """
-    try:
-        return ET.parse(urdf).getroot()
-    except ET.ParseError as exc:
-        if "unbound prefix" not in str(exc):
-            raise
-    import re
-
-    text = urdf.read_text(errors="replace")
-    used = re.findall(r"\s([A-Za-z_][\w.-]*):[A-Za-z_][\w.-]*\s*=", text) + re.findall(r"</?([A-Za-z_][\w.-]*):", text)
-    prefixes = sorted(set(used) - {"xmlns", "xml"})
-    decl = " ".join(f'xmlns:{p}="urn:nlinkbln:undeclared:{p}"' for p in prefixes)
-    text = re.sub(r"<robot\b", f"<robot {decl}", text, count=1)
-    return ET.fromstring(text)
-
-
-def _check_urdf_xml(urdf: Path) -> None:
-    """Reject malformed XML and joints nlinkbln cannot control, naming file and joint.
-
-    The standard library's parser is strict where yourdfpy (:mod:`nlinkbln.urdf`, which reads
-    the URDF's content) silently recovers from broken XML.
-    """
-    try:
-        root = _parse_xml(urdf)
-    except ET.ParseError as exc:
-        raise RobotModelError(f"{urdf}: malformed URDF (XML error: {exc})") from None
-    except OSError as exc:
-        raise RobotModelError(f"{urdf}: cannot be read ({exc.strerror})") from None
-    if root.tag != "robot":
-        raise RobotModelError(f"{urdf}: not a URDF (root element <{root.tag}>, expected <robot>)")
-    for joint in root.findall("joint"):
-        jtype = joint.get("type", "")
-        name = joint.get("name", "?")
-        if jtype in ("floating", "planar"):
-            raise RobotModelError(
-                f"{urdf}: joint {name!r} is {jtype} (multi-DoF); nlinkbln supports revolute, "
-                "continuous and prismatic joints (fixed joints are merged)"
-            )
-        if jtype not in ("revolute", "continuous", "prismatic", "fixed"):
-            raise RobotModelError(f"{urdf}: joint {name!r} has unsupported type {jtype!r}")
 
 
 def _check_joint_kinds(model: Any, urdf: Path) -> None:

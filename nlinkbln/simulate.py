@@ -100,14 +100,40 @@ def validate_run(
     _check_feasible(plant, reference, q0, duration)
     if record_every is None:
         record_every = max(1, int(round(1e-3 / dt)))
-    if int(record_every) < 1:
-        raise ConfigurationError(f"record_every must be >= 1, got {record_every}")
+    if isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer)) or record_every < 1:
+        raise ConfigurationError(f"record_every must be a whole number >= 1, got {record_every!r}")
     record_every = int(record_every)
+    _check_budget(n, duration, dt, record_every, integrator)
 
     with warnings.catch_warnings():  # the run itself warns about gains, once
         warnings.simplefilter("ignore", GainWarning)
         build_system(plant, controller, reference, duration=duration)  # gains, networks, lengths
     return reference, duration, dt, q0, dq0, record_every
+
+
+#: The most fixed steps a run may take (RK4 at 10 us a step: under 20 minutes).
+MAX_FIXED_STEPS = 100_000_000
+#: The most memory the recorded samples of a run may take [bytes].
+MAX_RECORD_BYTES = 4 << 30
+
+
+def _check_budget(n: int, duration: float, dt: float, record_every: int, integrator: str) -> None:
+    """Refuse, before it starts, a run whose fixed steps or whose records exceed the budgets
+    :data:`MAX_FIXED_STEPS` and :data:`MAX_RECORD_BYTES` (a duration of 1e308 s asked for 7 TiB of
+    records; RK4 at dt = 1e-12 s for 5e10 steps)."""
+    steps = duration / dt
+    if integrator == "rk4" and steps > MAX_FIXED_STEPS:
+        raise ConfigurationError(
+            f"RK4 over {duration:g} s at dt = {dt:g} s is {steps:.3g} steps, beyond the budget of "
+            f"{MAX_FIXED_STEPS:g}; raise dt, shorten the run, or use the adaptive integrator"
+        )
+    rows = steps / record_every
+    size = rows * (11 * n + 4) * 8
+    if size > MAX_RECORD_BYTES:
+        raise ConfigurationError(
+            f"recording {duration:g} s every {record_every * dt:g} s is {rows:.3g} samples ({size / 2**30:.3g} GiB), "
+            f"beyond the budget of {MAX_RECORD_BYTES / 2**30:g} GiB; record less often (record_every) or shorten the run"
+        )
 
 
 def _check_feasible(plant: Plant, reference: Reference, q0: np.ndarray, duration: float) -> None:

@@ -13,13 +13,23 @@ from __future__ import annotations
 
 import logging
 import math
+import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .exceptions import RobotModelError
 
-__all__ = ["GRIPPER_WORDS", "MeshRef", "UrdfReport", "inspect_urdf", "resolve_mesh"]
+__all__ = [
+    "GRIPPER_WORDS",
+    "MAX_JOINTS",
+    "MeshRef",
+    "UrdfReport",
+    "check_tree",
+    "check_urdf",
+    "inspect_urdf",
+    "resolve_mesh",
+]
 
 #: Joint names that mark a gripper or a hand's finger (matched case-insensitively).
 GRIPPER_WORDS = ("finger", "gripper")
@@ -98,6 +108,231 @@ class UrdfReport:
         return out + [f"warning: {w}" for w in self.warnings()]
 
 
+def parse_xml(urdf: Path) -> ET.Element:
+    """Parse the URDF's XML; tolerate namespace prefixes that are used but never declared.
+
+    Published URDFs carry attributes and elements such as ``drake:acceleration`` without an
+    ``xmlns:drake`` declaration; urdfdom ignores them, a strict XML parser refuses the file. Such prefixes
+    are declared on the root element before parsing, so the file reads as urdfdom reads it.
+    """
+    try:
+        return ET.parse(urdf).getroot()
+    except ET.ParseError as exc:
+        if "unbound prefix" not in str(exc):
+            raise
+    import re
+
+    text = urdf.read_text(errors="replace")
+    used = re.findall(r"\s([A-Za-z_][\w.-]*):[A-Za-z_][\w.-]*\s*=", text) + re.findall(r"</?([A-Za-z_][\w.-]*):", text)
+    prefixes = sorted(set(used) - {"xmlns", "xml"})
+    decl = " ".join(f'xmlns:{p}="urn:nlinkbln:undeclared:{p}"' for p in prefixes)
+    text = re.sub(r"<robot\b", f"<robot {decl}", text, count=1)
+    return ET.fromstring(text)
+
+
+def check_urdf(urdf: Path) -> ET.Element:
+    """Reject malformed XML and joints nlinkbln cannot control, naming file and joint.
+
+    The standard library's parser is strict where yourdfpy (:mod:`nlinkbln.urdf`, which reads
+    the URDF's content) silently recovers from broken XML.
+    """
+    try:
+        root = parse_xml(urdf)
+    except ET.ParseError as exc:
+        raise RobotModelError(f"{urdf}: malformed URDF (XML error: {exc})") from None
+    except OSError as exc:
+        raise RobotModelError(f"{urdf}: cannot be read ({exc.strerror})") from None
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise RobotModelError(f"{urdf}: not a readable URDF ({_short(exc)})") from None
+    if root.tag != "robot":
+        raise RobotModelError(f"{urdf}: not a URDF (root element <{root.tag}>, expected <robot>)")
+    for joint in root.findall("joint"):
+        jtype = joint.get("type", "")
+        name = joint.get("name", "?")
+        if jtype in ("floating", "planar"):
+            raise RobotModelError(
+                f"{urdf}: joint {name!r} is {jtype} (multi-DoF); nlinkbln supports revolute, "
+                "continuous and prismatic joints (fixed joints are merged)"
+            )
+        if jtype not in ("revolute", "continuous", "prismatic", "fixed"):
+            raise RobotModelError(f"{urdf}: joint {name!r} has unsupported type {jtype!r}")
+    check_tree(root, urdf)
+    return root
+
+
+#: The most moving joints a URDF may have (Pinocchio's data for a 400-link chain takes 4.1 GB).
+MAX_JOINTS = 128
+#: The most links a URDF may have, fixed ones included.
+MAX_LINKS = 1000
+#: A link's mass above this [kg] is not a robot's (1e308 broke the design's linear algebra).
+MAX_MASS = 1e6
+#: An offset or a size above this [m] is not a robot's (1e308 overflows every squared length).
+MAX_LENGTH = 1e4
+#: The attributes each geometry needs: name -> (attribute, count of numbers).
+_SHAPES = {"box": (("size", 3),), "cylinder": (("radius", 1), ("length", 1)), "sphere": (("radius", 1),),
+           "capsule": (("radius", 1), ("length", 1)), "mesh": ()}  # fmt: skip
+
+
+def _short(exc: BaseException) -> str:
+    return " ".join(str(exc).split())[:200] or type(exc).__name__
+
+
+def _count(count: int, kind: str = "") -> str:
+    return f"a {kind}number" if count == 1 else f"{count} {kind}numbers"
+
+
+def _floats(
+    text: str | None, count: int, what: str, where: str, *, infinite: bool = False, bound: float = math.inf
+) -> list[float] | None:
+    """``count`` finite numbers (or infinite ones, with ``infinite``), each of size at most
+    ``bound``, from an attribute, or None when it is absent."""
+    if text is None:
+        return None
+    parts = text.split()
+    try:
+        vals = [float(x) for x in parts]
+    except ValueError:
+        raise RobotModelError(f"{where}: {what} = {text[:60]!r} is not {_count(count)}") from None
+    if len(vals) != count or not all(math.isfinite(v) or (infinite and not math.isnan(v)) for v in vals):
+        raise RobotModelError(f"{where}: {what} = {text[:60]!r} must be {_count(count, 'finite ')}")
+    if any(math.isfinite(v) and abs(v) > bound for v in vals):
+        raise RobotModelError(f"{where}: {what} = {text[:60]!r} is beyond {bound:g} in size; not a robot's")
+    return vals
+
+
+def check_tree(root: ET.Element, urdf: Path) -> None:
+    """Check the kinematic tree before anything walks it (urdfdom, Pinocchio, yourdfpy, the
+    design): one root link, every joint's parent and child a link, a child of one joint only,
+    parent != child, no cycle, at most :data:`MAX_JOINTS` moving joints, non-zero finite axes,
+    finite origins, limits and inertias, masses in [0, MAX_MASS], every ``<mesh>`` with a
+    filename. Iterative: a 999-link chain is no deeper a recursion than a 2-link one.
+
+    Raises:
+        RobotModelError: The first defect, in one line naming the file and the element.
+    """
+    links = [link.get("name") for link in root.findall("link")]
+    if not links:
+        raise RobotModelError(f"{urdf}: no <link> at all; a URDF needs at least one link")
+    if any(not name for name in links):
+        raise RobotModelError(f"{urdf}: a <link> has no name")
+    seen: set[str] = set()
+    for name in links:
+        if name in seen:
+            raise RobotModelError(f"{urdf}: link {name!r} is defined twice")
+        seen.add(name)
+    if len(links) > MAX_LINKS:
+        raise RobotModelError(f"{urdf}: {len(links)} links; nlinkbln takes at most {MAX_LINKS}")
+    parent_of: dict[str, str] = {}
+    children: dict[str, list[str]] = {}
+    names: set[str] = set()
+    moving = 0
+    for joint in root.findall("joint"):
+        name = joint.get("name") or "?"
+        where = f"{urdf}: joint {name!r}"
+        if name in names:
+            raise RobotModelError(f"{where} is defined twice")
+        names.add(name)
+        p, c = joint.find("parent"), joint.find("child")
+        parent = p.get("link") if p is not None else None
+        child = c.get("link") if c is not None else None
+        if not parent or not child:
+            raise RobotModelError(f"{where} needs <parent link=...> and <child link=...>")
+        for role, link in (("parent", parent), ("child", child)):
+            if link not in seen:
+                raise RobotModelError(f"{where}: its {role} link {link!r} is not defined")
+        if parent == child:
+            raise RobotModelError(f"{where}: link {parent!r} is its own parent")
+        if child in parent_of:
+            raise RobotModelError(
+                f"{where}: link {child!r} is already the child of another joint (a URDF is a tree: one parent per link)"
+            )
+        parent_of[child] = parent
+        children.setdefault(parent, []).append(child)
+        jtype = joint.get("type", "")
+        if jtype in _MOVING:
+            moving += 1
+            axis = joint.find("axis")
+            xyz = _floats(axis.get("xyz") if axis is not None else None, 3, "axis xyz", where)
+            if xyz is not None and math.sqrt(sum(v * v for v in xyz)) < 1e-9:
+                raise RobotModelError(f"{where}: axis xyz = {axis.get('xyz')!r} is zero; give a direction")  # type: ignore[union-attr]
+        origin = joint.find("origin")
+        if origin is not None:
+            _floats(origin.get("xyz"), 3, "origin xyz", where, bound=MAX_LENGTH)
+            _floats(origin.get("rpy"), 3, "origin rpy", where, bound=MAX_LENGTH)
+        limit = joint.find("limit")
+        if limit is not None:
+            for key in ("lower", "upper", "effort", "velocity"):
+                v = _floats(limit.get(key), 1, f"limit {key}", where, infinite=True)
+                if v is not None and key in ("effort", "velocity") and v[0] < 0:
+                    raise RobotModelError(f"{where}: limit {key} = {v[0]:g} is negative; give a value >= 0")
+    if moving > MAX_JOINTS:
+        raise RobotModelError(
+            f"{urdf}: {moving} moving joints; nlinkbln takes at most {MAX_JOINTS} (Pinocchio's data grows as n^3)"
+        )
+    roots = [name for name in links if name not in parent_of]
+    if len(roots) != 1:
+        if not roots:
+            raise RobotModelError(f"{urdf}: every link has a parent, so the joints form a loop; a URDF is a tree")
+        raise RobotModelError(
+            f"{urdf}: {len(roots)} root links ({', '.join(roots[:4])}{', ...' if len(roots) > 4 else ''}); "
+            "a URDF is one tree: connect them with joints"
+        )
+    reached, stack = {roots[0]}, [roots[0]]
+    while stack:
+        for c in children.get(stack.pop(), ()):
+            if c not in reached:
+                reached.add(c)
+                stack.append(c)
+    if len(reached) != len(links):
+        loop = next(name for name in links if name not in reached)
+        raise RobotModelError(f"{urdf}: link {loop!r} is on a loop of joints, not below the root; a URDF is a tree")
+    for link in root.findall("link"):
+        where = f"{urdf}: link {link.get('name')!r}"
+        inertial = link.find("inertial")
+        if inertial is not None:
+            mass = inertial.find("mass")
+            m = _floats(mass.get("value") if mass is not None else None, 1, "mass", where)
+            if m is not None and not 0.0 <= m[0] <= MAX_MASS:
+                raise RobotModelError(f"{where}: mass {m[0]:g} kg must be in [0, {MAX_MASS:g}]")
+            inertia = inertial.find("inertia")
+            if inertia is not None:
+                for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+                    v = _floats(inertia.get(key), 1, f"inertia {key}", where)
+                    if v is not None and abs(v[0]) > MAX_MASS:
+                        raise RobotModelError(f"{where}: inertia {key} = {v[0]:g} is not a robot's")
+            origin = inertial.find("origin")
+            if origin is not None:
+                _floats(origin.get("xyz"), 3, "inertial origin xyz", where, bound=MAX_LENGTH)
+                _floats(origin.get("rpy"), 3, "inertial origin rpy", where, bound=MAX_LENGTH)
+        for tag in ("visual", "collision"):
+            for el in link.findall(tag):
+                origin = el.find("origin")
+                if origin is not None:
+                    _floats(origin.get("xyz"), 3, f"{tag} origin xyz", where, bound=MAX_LENGTH)
+                    _floats(origin.get("rpy"), 3, f"{tag} origin rpy", where, bound=MAX_LENGTH)
+                _check_geometry(el, tag, where)
+
+
+def _check_geometry(el: ET.Element, tag: str, where: str) -> None:
+    """A visual or collision needs one <geometry> holding one known shape with its attributes."""
+    geom = el.find("geometry")
+    shapes = [] if geom is None else list(geom)
+    if len(shapes) != 1 or shapes[0].tag not in _SHAPES:
+        found = ", ".join(f"<{c.tag}>" for c in shapes) or "nothing"
+        raise RobotModelError(
+            f"{where}: its <{tag}> needs a <geometry> with one of {', '.join(f'<{k}>' for k in _SHAPES)}; found {found}"
+        )
+    shape = shapes[0]
+    for attr, count in _SHAPES[shape.tag]:
+        v = _floats(shape.get(attr), count, f"{tag} {shape.tag} {attr}", where, bound=MAX_LENGTH)
+        if v is None or any(x < 0 for x in v):
+            raise RobotModelError(f"{where}: its {tag} <{shape.tag}> needs {attr} = {count} numbers >= 0")
+    if shape.tag == "mesh":
+        if not shape.get("filename"):
+            raise RobotModelError(f"{where}: a <mesh> of its {tag} has no filename")
+        _floats(shape.get("scale"), 3, f"{tag} mesh scale", where, bound=MAX_LENGTH)
+
+
 def resolve_mesh(filename: str, urdf_dir: Path, package_dirs: Sequence[str | Path] = ()) -> Path | None:
     """The file a URDF mesh reference names, or None when it is not there.
 
@@ -109,14 +344,20 @@ def resolve_mesh(filename: str, urdf_dir: Path, package_dirs: Sequence[str | Pat
         pkg, _, tail = rest.partition("/")
         for d in package_dirs:
             for cand in (Path(d) / pkg / tail, Path(d) / tail):
-                if cand.is_file():
-                    return cand
+                try:
+                    if cand.is_file():
+                        return cand
+                except (OSError, ValueError):
+                    continue
         return None
     if filename.startswith("file://"):
         filename = filename[len("file://") :]
     p = Path(filename)
     p = p if p.is_absolute() else urdf_dir / p
-    return p if p.is_file() else None
+    try:
+        return p if p.is_file() else None
+    except (OSError, ValueError):  # a name too long for the file system, a NUL byte
+        return None
 
 
 def inspect_urdf(path: str | Path, package_dirs: Sequence[str | Path] = ()) -> UrdfReport:
@@ -128,6 +369,7 @@ def inspect_urdf(path: str | Path, package_dirs: Sequence[str | Path] = ()) -> U
     import yourdfpy
 
     urdf = Path(path)
+    check_urdf(urdf)  # the XML, the joint kinds and the tree, before yourdfpy walks it
     logging.getLogger("yourdfpy").setLevel(logging.CRITICAL)  # it logs errors it recovers from
     try:
         u = yourdfpy.URDF.load(
@@ -228,9 +470,14 @@ def _descendant_joints(link: str, children: dict[str, list]) -> list:
 
 
 def _reach(link: str, children: dict[str, list]) -> float:
-    """The longest chain of joint offsets below a link [m]: the lever its subtree can have."""
+    """The longest chain of joint offsets below a link [m]: the lever its subtree can have
+    (iterative: the tree was checked, so the walk ends)."""
     best = 0.0
-    for j in children.get(link, []):
-        off = 0.0 if j.origin is None else math.sqrt(float((j.origin[:3, 3] ** 2).sum()))
-        best = max(best, off + _reach(j.child, children))
+    stack = [(link, 0.0)]
+    while stack:
+        name, depth = stack.pop()
+        best = max(best, depth)
+        for j in children.get(name, []):
+            off = 0.0 if j.origin is None else math.sqrt(float((j.origin[:3, 3] ** 2).sum()))
+            stack.append((j.child, depth + off))
     return best

@@ -80,6 +80,10 @@ class Controller:
 
     def bound(self, n: int) -> np.ndarray:
         """The bound b (n,) on |e1| (enforced when constrained, reported otherwise)."""
+        if not isinstance(self.barrier, Barrier):
+            raise ConfigurationError(
+                f"barrier must be a Barrier (LogBarrier, Quadratic, ...), got {self.barrier!r:.80}"
+            )
         return self.barrier.bound(n)
 
     def state_size(self, n: int) -> int:

@@ -1,0 +1,382 @@
+"""A URDF fuzzer: mutants of real and hand-written URDFs through ``load_robot`` and ``inspect_urdf``.
+
+Every mutant must end one of two ways: it loads, or it is refused with one clean
+:class:`~nlinkbln.exceptions.RobotModelError` line. Anything else is a defect: another exception,
+a crash of the interpreter (a signal), a hang (no answer within the time limit) or a memory
+blow-up (the worker runs under an address-space limit). The mutants are loaded by a worker
+process, one after the other; a worker that dies is replaced and the run goes on.
+
+Run it by hand (``python tests/_fuzz.py --count 1200``); ``tests/test_fuzz.py`` runs a sample.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+from collections import Counter
+from pathlib import Path
+
+SPECIAL = ["nan", "inf", "-inf", "1e308", "-1e308", "0", "-1", "1e-300", "", "abc", "1 2", "0 0 0"]
+NUMERIC = {
+    "origin": ("xyz", "rpy"),
+    "axis": ("xyz",),
+    "limit": ("lower", "upper", "effort", "velocity"),
+    "mass": ("value",),
+    "inertia": ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"),
+}
+
+HAND_WRITTEN = {
+    "slider_arm": """<robot name="slider_arm">
+  <link name="base"/>
+  <joint name="slide" type="prismatic"><parent link="base"/><child link="cart"/><axis xyz="1 0 0"/>
+    <limit lower="-0.5" upper="0.5" effort="100" velocity="1"/></joint>
+  <link name="cart"><inertial><mass value="2"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+    <visual><geometry><mesh filename="meshes/cart.stl"/></geometry></visual></link>
+  <joint name="elbow" type="revolute"><parent link="cart"/><child link="arm"/><origin xyz="0 0 0.1"/><axis xyz="0 1 0"/>
+    <limit lower="-2" upper="2" effort="50" velocity="3"/></joint>
+  <link name="arm"><inertial><origin xyz="0.2 0 0"/><mass value="1"/>
+    <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+    <visual><geometry><mesh filename="package://nowhere/arm.dae"/></geometry></visual></link>
+  <joint name="wrist" type="continuous"><parent link="arm"/><child link="hand"/><origin xyz="0.4 0 0"/>
+    <axis xyz="0 0 1"/></joint>
+  <link name="hand"><inertial><mass value="0.3"/><inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-4"/>
+    </inertial></link>
+  <joint name="finger_joint" type="revolute"><parent link="hand"/><child link="finger"/><axis xyz="0 1 0"/>
+    <limit lower="0" upper="0.04" effort="5" velocity="1"/></joint>
+  <link name="finger"><inertial><mass value="0.02"/><inertia ixx="1e-6" ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"/>
+    </inertial></link>
+</robot>""",
+}
+
+
+def sources() -> dict[str, str]:
+    """name -> URDF text: the package's own, hand-written ones, and two example-robot-data arms."""
+    import nlinkbln as nb
+    from nlinkbln.robot import builtin_urdf_dir
+
+    out = {p.stem: p.read_text() for p in sorted(builtin_urdf_dir().glob("*.urdf"))}
+    out.update(HAND_WRITTEN)
+    for name in ("ur5", "panda"):
+        try:
+            out[name] = Path(nb.load_robot(name).urdf_path).read_text()
+        except Exception:  # pragma: no cover - example-robot-data absent
+            pass
+    return out
+
+
+def _chain(k: int, prismatic: bool) -> str:
+    parts = ['<robot name="chain"><link name="l0"/>']
+    jt = "prismatic" if prismatic else "revolute"
+    for i in range(1, k + 1):
+        parts.append(
+            f'<joint name="j{i}" type="{jt}"><parent link="l{i - 1}"/><child link="l{i}"/><origin xyz="0 0 0.1"/>'
+            f'<axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="100" velocity="1"/></joint>'
+            f'<link name="l{i}"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" '
+            f'izz="0.01"/></inertial></link>'
+        )
+    parts.append("</robot>")
+    return "".join(parts)
+
+
+def mutate(text: str, rng: random.Random) -> tuple[str, str]:
+    """(mutant text, what was done)."""
+    root = ET.fromstring(text)
+    joints, links = root.findall("joint"), root.findall("link")
+    kind = rng.choice(["delete", "duplicate", "special", "loop", "self", "two_roots", "second_parent", "zero_axis",
+                       "chain", "mesh", "delete", "special", "special"])  # fmt: skip
+    if kind == "delete":
+        parent_map = {c: p for p in root.iter() for c in p}
+        victims = [e for e in root.iter() if e is not root]
+        e = rng.choice(victims)
+        parent_map[e].remove(e)
+        what = f"deleted <{e.tag}>"
+    elif kind == "duplicate":
+        e = rng.choice(joints + links)
+        root.append(copy.deepcopy(e))
+        what = f"duplicated <{e.tag} name={e.get('name')}>"
+    elif kind == "special":
+        cands = [
+            (e, a) for e in root.iter() for a in NUMERIC.get(e.tag, ()) if e.get(a) is not None or rng.random() < 0.2
+        ]
+        if not cands:
+            return ET.tostring(root, encoding="unicode"), "nothing to set"
+        e, a = rng.choice(cands)
+        v = rng.choice(SPECIAL)
+        e.set(a, v if a not in ("xyz", "rpy") or rng.random() < 0.5 else f"0 {v} 0")
+        what = f"{e.tag}.{a} = {e.get(a)!r}"
+    elif kind in ("loop", "self", "second_parent") and joints and links:
+        j = copy.deepcopy(rng.choice(joints))
+        j.set("name", f"extra_{rng.randrange(10**6)}")
+        first, last = links[0].get("name"), links[-1].get("name")
+        if kind == "loop":  # the last link back to the first
+            j.find("parent").set("link", last)  # type: ignore[union-attr]
+            j.find("child").set("link", first)  # type: ignore[union-attr]
+        elif kind == "self":
+            j.find("child").set("link", j.find("parent").get("link"))  # type: ignore[union-attr]
+        else:
+            j.find("child").set("link", rng.choice(links).get("name"))  # type: ignore[union-attr]
+        root.append(j)
+        what = f"{kind} joint"
+    elif kind == "two_roots":
+        ET.SubElement(root, "link", name=f"orphan_{rng.randrange(1000)}")
+        what = "a second root"
+    elif kind == "zero_axis" and joints:
+        j = rng.choice(joints)
+        ax = j.find("axis") if j.find("axis") is not None else ET.SubElement(j, "axis")
+        ax.set("xyz", "0 0 0")
+        what = f"zero axis on {j.get('name')}"
+    elif kind == "chain":
+        k = rng.choice([60, 129, 400, 999])
+        return _chain(k, rng.random() < 0.5), f"a {k}-link chain"
+    elif kind == "mesh":
+        vis = [v for v in root.iter("visual")]
+        target = rng.choice(vis) if vis else ET.SubElement(rng.choice(links), "visual") if links else root
+        geom = target.find("geometry") if target.find("geometry") is not None else ET.SubElement(target, "geometry")
+        for c in list(geom):
+            geom.remove(c)
+        mesh = ET.SubElement(geom, "mesh")
+        name = rng.choice(["x" * 300 + ".stl", "file://" + "y" * 300, "package://", "", None, "file://meshes/a.dae",
+                           "../../../../etc/passwd", "package://p/" + "z/" * 200 + "m.obj"])  # fmt: skip
+        if name is not None:
+            mesh.set("filename", name)
+        what = f"mesh filename {name!r:.40}"
+    else:
+        return ET.tostring(root, encoding="unicode"), "unchanged"
+    return ET.tostring(root, encoding="unicode"), what
+
+
+WORKER = r"""
+import json, resource, sys, warnings
+resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
+warnings.simplefilter("ignore")
+import nlinkbln as nb
+from nlinkbln.exceptions import RobotModelError
+from nlinkbln.urdf import inspect_urdf
+print("ready", flush=True)
+for line in sys.stdin:
+    path = line.strip()
+    out = []
+    for fn in (lambda: nb.load_robot(path), lambda: inspect_urdf(path)):
+        try:
+            fn()
+            out.append("ok")
+        except RobotModelError as exc:
+            msg = str(exc)
+            out.append("clean" if "\n" not in msg and len(msg) < 600 else "messy: " + msg[:200])
+        except BaseException as exc:
+            out.append(f"defect: {type(exc).__name__}: {' '.join(str(exc).split())[:200]}")
+    print(json.dumps(out), flush=True)
+"""
+
+
+class Worker:
+    """A subprocess that loads mutants; replaced when it dies or hangs."""
+
+    def __init__(self, code: str = WORKER) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+        assert self.proc.stdout is not None and self.proc.stdout.readline().strip() == "ready"
+
+    def run(self, path: str, timeout: float) -> list[str]:
+        import selectors
+
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write(path + "\n")
+        self.proc.stdin.flush()
+        sel = selectors.DefaultSelector()
+        sel.register(self.proc.stdout, selectors.EVENT_READ)
+        if not sel.select(timeout):
+            self.proc.kill()
+            self.proc.wait()
+            return ["hang"]
+        line = self.proc.stdout.readline()
+        if not line:
+            code = self.proc.wait()
+            return [f"crash (signal {-code})" if code < 0 else f"crash (exit {code})"]
+        return json.loads(line)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def fuzz(count: int, seed: int = 0, timeout: float = 30.0, folder: Path | None = None) -> list[dict]:
+    """``count`` mutants; returns one row per mutant: source, mutation, outcome of load_robot and of
+    inspect_urdf."""
+    rng = random.Random(seed)
+    texts = sources()
+    names = sorted(texts)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        base = Path(folder or tmp)
+        worker = Worker()
+        try:
+            for i in range(count):
+                src = rng.choice(names)
+                text, what = mutate(texts[src], rng)
+                path = base / f"m{i:05d}_{src}.urdf"
+                path.write_text(text)
+                out = worker.run(str(path), timeout)
+                if out[0].startswith(("hang", "crash")):
+                    worker = Worker()
+                rows.append({"i": i, "source": src, "mutation": what, "outcome": out})
+        finally:
+            worker.close()
+    return rows
+
+
+def defects(rows: list[dict]) -> list[dict]:
+    """The rows whose outcome is neither a load nor one clean RobotModelError line."""
+    return [r for r in rows if any(o not in ("ok", "clean") for o in r["outcome"])]
+
+
+# ------------------------------------------------------------------------- experiment files
+TOML_SPECIAL = [float("nan"), float("inf"), -1, 0, 1e308, 1e-300, 1.5, True, "", "x" * 300, [], [1.0, 2.0, 3.0],
+                [[1.0, 0.0], [2.0]], {}, -1e308]  # fmt: skip
+
+
+def toml_sources() -> dict[str, str]:
+    """name -> an experiment TOML to mutate: the paper arm's and ur5's defaults, 0.05 s."""
+    import dataclasses
+
+    import nlinkbln as nb
+
+    out = {}
+    for robot, kind in (("paper-2dof", "state-feedback"), ("ur5", "output-feedback"), ("paper-2dof", "model-based")):
+        exp = dataclasses.replace(nb.Experiment.for_robot(robot, controller=kind), duration=0.05)
+        out[f"{robot}-{kind}"] = exp.to_toml()
+    return out
+
+
+def _paths(d: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k, v in d.items():
+        p = f"{prefix}{k}"
+        out.append(p)
+        if isinstance(v, dict):
+            out.extend(_paths(v, p + "."))
+    return out
+
+
+def mutate_toml(text: str, rng: random.Random) -> tuple[bytes, str]:
+    """(mutant file bytes, what was done)."""
+    import tomllib
+
+    import tomli_w
+
+    d = tomllib.loads(text)
+    kind = rng.choice(["set", "set", "set", "delete", "bytes", "robot", "unknown"])
+    if kind == "bytes":
+        data = text.encode()
+        i = rng.randrange(len(data))
+        return data[:i] + bytes([rng.choice([0xFF, 0xC3, 0x80, 0x00])]) + data[i + 1 :], f"a bad byte at {i}"
+    if kind == "robot":
+        d["robot"] = rng.choice(["/" + "a" * 300 + "/x.urdf", "", "nope", "a" * 5000, "/dev/null", "."])
+        return tomli_w.dumps(d).encode(), f"robot = {d['robot'][:30]!r}"
+    if kind == "unknown":
+        d["controller"]["type"] = rng.choice(["Nope", "os:system", "nlinkbln:Nope", ""])
+        return tomli_w.dumps(d).encode(), f"controller.type = {d['controller']['type']!r}"
+    path = rng.choice(_paths(d))
+    keys = path.split(".")
+    node = d
+    for k in keys[:-1]:
+        node = node[k]
+    if kind == "delete":
+        del node[keys[-1]]
+        what = f"deleted {path}"
+    else:
+        v = rng.choice(TOML_SPECIAL)
+        node[keys[-1]] = v
+        what = f"{path} = {v!r:.40}"
+    try:
+        return tomli_w.dumps(_plain_toml(d)).encode(), what
+    except Exception:  # a value TOML cannot write (NaN in a place tomli_w refuses)
+        return text.encode(), "unchanged"
+
+
+def _plain_toml(v):
+    if isinstance(v, dict):
+        return {k: _plain_toml(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_plain_toml(x) for x in v]
+    return v
+
+
+TOML_WORKER = r"""
+import io, json, resource, sys, tempfile, warnings
+resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
+from nlinkbln.cli import main
+print("ready", flush=True)
+for line in sys.stdin:
+    path = line.strip()
+    err = io.StringIO()
+    saved = sys.stderr
+    sys.stderr = err
+    try:
+        with tempfile.TemporaryDirectory() as out:
+            code = main(["simulate", "--config", path, "--out", out, "--no-plots", "--quiet"])
+        said = [l for l in err.getvalue().splitlines() if l and not l.startswith("nlinkbln: warning:")]
+        if code in (0, 3):
+            res = "ok"
+        elif code == 2 and len(said) == 1 and said[0].startswith("nlinkbln: error:"):
+            res = "clean"
+        else:
+            res = f"messy: exit {code}: {' | '.join(said)[:200]}"
+    except BaseException as exc:
+        res = f"defect: {type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+    finally:
+        sys.stderr = saved
+    print(json.dumps([res]), flush=True)
+"""
+
+
+def fuzz_toml(count: int, seed: int = 0, timeout: float = 60.0) -> list[dict]:
+    """``count`` mutated experiment files through ``nlinkbln simulate --config``."""
+    rng = random.Random(seed)
+    texts = toml_sources()
+    names = sorted(texts)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        worker = Worker(TOML_WORKER)
+        try:
+            for i in range(count):
+                src = rng.choice(names)
+                data, what = mutate_toml(texts[src], rng)
+                path = Path(tmp) / f"t{i:05d}.toml"
+                path.write_bytes(data)
+                out = worker.run(str(path), timeout)
+                if out[0].startswith(("hang", "crash")):
+                    worker = Worker(TOML_WORKER)
+                rows.append({"i": i, "source": src, "mutation": what, "outcome": out})
+        finally:
+            worker.close()
+    return rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--count", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--timeout", type=float, default=30.0)
+    ap.add_argument("--toml", action="store_true", help="mutate experiment files instead of URDFs")
+    args = ap.parse_args()
+    rows = (fuzz_toml if args.toml else fuzz)(args.count, args.seed, args.timeout)
+    bad = defects(rows)
+    tally = Counter(o.split(":")[0] for r in rows for o in r["outcome"])
+    for r in bad:
+        print(f"{r['i']:5d} {r['source']:12s} {r['mutation']:40.40s} {r['outcome']}")
+    print(f"{len(rows)} mutants, {len(bad)} with a defect; outcomes {dict(tally)}")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("PYTHONWARNINGS", "ignore")
+    sys.exit(main())
