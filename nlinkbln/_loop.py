@@ -129,10 +129,10 @@ def bind_law(controller: Controller, robot: Any, system: System, dt: float) -> t
     n = robot.n
     model, data = robot.model, robot.data
     qp, dqs, dal = work.qp, work.ys[n : 2 * n], work.dalpha
-    rnea, cor, grav = pin.rnea, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity
+    rnea, cor, grav = pin.rnea, robot.coriolis, pin.computeGeneralizedGravity
     # the arrays Pinocchio returns, checked once against the compiled signatures
     q_pin, dq0 = qp.copy(), dqs.copy()
-    first = entry_point(controller.kernels[0], (0, 0.0, dt, sysrec, law_rec, pin.aba(model, data, q_pin, dq0, dq0)))
+    first = entry_point(controller.kernels[0], (0, 0.0, dt, sysrec, law_rec, robot.aba(model, data, q_pin, dq0, dq0)))
     terms = controller.terms
     if terms == "none":
 
@@ -202,7 +202,7 @@ class Loop:
         self.noise_dt = plant.disturbance.noise_dt if plant.disturbance.noise_std > 0 else 0.0
         refbuf = system.external
         external = reference.kind == REF_EXTERNAL
-        aba = pin.aba
+        aba = truth.aba  # Pinocchio's ABA, or CRBA and RNEA for a model with mimic joints
         law_call, self.first = bind_law(controller, robot, system, dt)
         self.sysrec, self.law = sysrec, law
         self.fast = not external and controller.terms == "none"

@@ -15,6 +15,7 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -61,8 +62,9 @@ class CheckRow:
         n: Joints.
         status: The run's status, or ``"error"`` when it could not start (``message`` says why).
         max_e1_over_b: max over joints and time of |e1_i| / b_i.
-        max_dtau_over_limit: max over joints and time of |received torque_i| / effort_i (0
-            without limits).
+        (Each is None for a run that could not start.)
+        max_dtau_over_limit: max over the joints with an effort limit and over time of |received
+            torque_i| / effort_i (None when no joint has a limit: the table prints n/a, the JSON null).
         saturated_fraction: The largest share of samples a joint spent at its limit.
         wall_seconds: Wall time of the run.
         message: The run's message ("" when it completed).
@@ -72,49 +74,74 @@ class CheckRow:
     controller: str
     n: int
     status: str
-    max_e1_over_b: float
-    max_dtau_over_limit: float
-    saturated_fraction: float
+    max_e1_over_b: float | None
+    max_dtau_over_limit: float | None
+    saturated_fraction: float | None
     wall_seconds: float
     message: str = ""
 
     @property
     def passed(self) -> bool:
         """Completed, inside 0.5 b on every joint, within every effort limit."""
-        return self.status == "completed" and self.max_e1_over_b <= E1_SHARE and self.max_dtau_over_limit <= 1.0 + 1e-9
+        within = self.max_dtau_over_limit is None or self.max_dtau_over_limit <= 1.0 + 1e-9
+        return (
+            self.status == "completed" and self.max_e1_over_b is not None and self.max_e1_over_b <= E1_SHARE and within
+        )
 
 
-def check_one(robot: str, controller: str, duration: float = 3.0) -> CheckRow:
-    """Run one robot under one controller with its defaults; never raises for the robot's sake."""
+def check_one(
+    robot: str,
+    controller: str,
+    duration: float = 3.0,
+    *,
+    lock: Sequence[str] = (),
+    unlock: Sequence[str] = (),
+    config: dict | None = None,
+) -> CheckRow:
+    """Run one robot under one controller with its defaults; never raises for the robot's sake.
+
+    ``lock`` and ``unlock`` are as ``simulate --lock/--unlock``; ``config`` (an experiment as a plain
+    dict) is the base instead of the defaults: on ``robot`` when that is not the config's
+    (:meth:`~nlinkbln.experiment.Experiment.with_robot`), with the design for ``controller``.
+    """
     from .experiment import Experiment
 
     t0 = time.perf_counter()
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            exp = Experiment.for_robot(robot, controller=controller)
+            if config is not None:
+                exp = Experiment.from_plain(config)
+                if robot != exp.robot:
+                    exp, _ = exp.with_robot(robot)
+                exp = exp.with_controller_kind(controller)
+            else:
+                exp = Experiment.for_robot(
+                    robot, controller=controller, also_locked=tuple(lock), unlocked=tuple(unlock)
+                )
             exp = dataclasses.replace(exp, duration=duration)
             r = exp.run()
     except NlinkblnError as exc:
-        return CheckRow(robot, controller, 0, "error", np.nan, np.nan, np.nan, time.perf_counter() - t0, str(exc))
+        return CheckRow(robot, controller, 0, "error", None, None, None, time.perf_counter() - t0, str(exc))
     lim = r.effort_limits()
-    with np.errstate(divide="ignore", invalid="ignore"):
-        over = np.where(np.isfinite(lim), np.abs(r.dtau).max(axis=0) / lim, 0.0) if r.t.size else np.zeros(r.n)
+    limited = np.isfinite(lim) & (lim > 0)
+    over = np.abs(r.dtau[:, limited]).max(axis=0) / lim[limited] if r.t.size and limited.any() else None
     return CheckRow(
         robot=robot,
         controller=controller,
         n=r.n,
         status=r.status,
         max_e1_over_b=float((r.max_abs_e1() / r.bound).max()),
-        max_dtau_over_limit=float(np.max(over)),
+        max_dtau_over_limit=None if over is None else float(np.max(over)),
         saturated_fraction=float(np.max(r.saturated_fraction())),
         wall_seconds=time.perf_counter() - t0,
         message=r.message,
     )
 
 
-def _work(args: tuple[str, str, float]) -> CheckRow:
-    return check_one(*args)
+def _work(args: tuple[str, str, float, dict[str, Any]]) -> CheckRow:
+    robot, controller, duration, kw = args
+    return check_one(robot, controller, duration, **kw)
 
 
 def check(
@@ -124,6 +151,9 @@ def check(
     duration: float = 3.0,
     jobs: int | None = None,
     progress: Callable[[CheckRow], None] | None = None,
+    lock: Sequence[str] = (),
+    unlock: Sequence[str] = (),
+    config: dict | None = None,
 ) -> list[CheckRow]:
     """Run every controller on every robot in ``jobs`` processes (default: all cores).
 
@@ -133,6 +163,7 @@ def check(
         duration: Simulated seconds per run.
         jobs: Worker processes.
         progress: Called with each row as it finishes.
+        lock, unlock, config: As for :func:`check_one`.
 
     Returns:
         The rows, in the order robots x controllers.
@@ -142,7 +173,8 @@ def check(
     unknown = [c for c in controllers if c not in CONTROLLERS]
     if unknown:
         raise ConfigurationError(f"unknown controller {unknown[0]!r}; expected one of {', '.join(CONTROLLERS)}")
-    tasks = [(r, c, float(duration)) for r in robots for c in controllers]
+    kw = {"lock": tuple(lock), "unlock": tuple(unlock), "config": config}
+    tasks = [(r, c, float(duration), kw) for r in robots for c in controllers]
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
     rows: dict[tuple[str, str], CheckRow] = {}
     if jobs == 1:
@@ -158,7 +190,7 @@ def check(
                 rows[(row.robot, row.controller)] = row
                 if progress:
                     progress(row)
-    return [rows[(r, c)] for r, c, _ in tasks]
+    return [rows[(r, c)] for r, c, _, _ in tasks]
 
 
 def format_table(rows: Sequence[CheckRow]) -> str:
@@ -168,9 +200,13 @@ def format_table(rows: Sequence[CheckRow]) -> str:
         f"{'robot':<{w}}{'controller':<17}{'n':>3}  {'status':<20}{'|e1|/b':>8}{'|tau|/lim':>10}{'sat':>7}{'wall s':>8}  pass"
     ]
     for r in rows:
+        e1, lim, sat = (
+            "n/a" if v is None else f"{v:.{d}f}"
+            for v, d in ((r.max_e1_over_b, 3), (r.max_dtau_over_limit, 2), (r.saturated_fraction, 2))
+        )
         lines.append(
-            f"{r.robot:<{w}}{r.controller:<17}{r.n:>3}  {r.status:<20}{r.max_e1_over_b:>8.3f}{r.max_dtau_over_limit:>10.2f}"
-            f"{r.saturated_fraction:>7.2f}{r.wall_seconds:>8.1f}  {'yes' if r.passed else 'NO'}"
+            f"{r.robot:<{w}}{r.controller:<17}{r.n:>3}  {r.status:<20}{e1:>8}{lim:>10}{sat:>7}"
+            f"{r.wall_seconds:>8.1f}  {'yes' if r.passed else 'NO'}"
         )
     failed = [r for r in rows if not r.passed]
     lines.append(f"{len(rows) - len(failed)} of {len(rows)} pass (completed, max |e1| <= 0.5 b, torque within limits)")

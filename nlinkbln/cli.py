@@ -187,7 +187,13 @@ def _parser() -> argparse.ArgumentParser:
         help="only these controllers (repeatable; default all four)",
     )  # fmt: skip
     ck.add_argument("--jobs", type=int, metavar="N", help="parallel processes (default: all cores)")
-    ck.add_argument("--json", action="store_true", help="print the rows as JSON")
+    ck.add_argument("--json", action="store_true", help="print the rows as JSON (null where a joint has no limit)")
+    ck.add_argument("--lock", action="append", metavar="JOINT", help="also lock this joint (repeatable)")
+    ck.add_argument("--unlock", action="append", metavar="JOINT", help="keep a gripper joint free (repeatable)")
+    ck.add_argument(
+        "--config", type=Path, metavar="FILE.toml",
+        help="an experiment file as the base (its robot when no SPEC is given; each controller's design)",
+    )  # fmt: skip
 
     sw = add("sweep", "run an experiment over a grid of settings (and noise seeds) in local processes")
     sw.add_argument("sweep_file", nargs="?", type=Path, metavar="SWEEP.toml", help="a sweep file (see the examples)")
@@ -562,11 +568,26 @@ def cmd_check(args: argparse.Namespace) -> int:
     """``nlinkbln check``."""
     from .check import ARMS, check, format_table
 
+    config = None
+    if args.config is not None:
+        from .experiment import Experiment
+
+        if not args.config.is_file():
+            raise ConfigurationError(f"config file {str(args.config)!r} does not exist (see 'nlinkbln check --help')")
+        config = Experiment.from_toml(_read_text(args.config, "config file"), where=str(args.config)).to_plain()
+        if args.lock or args.unlock:
+            raise ConfigurationError(
+                "--lock and --unlock go with a robot's defaults; with --config set locked_joints there"
+            )
     specs = list(args.specs) + ([a for a in ARMS if a not in args.specs] if args.all else [])
+    if not specs and config is not None:
+        specs = [config["robot"]]
     if not specs:
-        raise ConfigurationError("check needs robots (nlinkbln check ur5 panda) or --all")
+        raise ConfigurationError(
+            "check needs robots (nlinkbln check ur5 panda), --all or --config (see 'nlinkbln check --help')"
+        )
     if args.jobs is not None and args.jobs < 1:
-        raise ConfigurationError(f"--jobs must be >= 1, got {args.jobs}")
+        raise ConfigurationError(f"--jobs must be >= 1, got {args.jobs} (see 'nlinkbln check --help')")
     controllers = (
         tuple(args.controller) if args.controller else ("model-based", "state-feedback", "output-feedback", "pd")
     )
@@ -578,6 +599,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     rows = check(
         specs, controllers=controllers, duration=args.duration, jobs=args.jobs,
         progress=(lambda r: bar.update(1)) if bar is not None else None,
+        lock=tuple(args.lock or ()), unlock=tuple(args.unlock or ()), config=config,
     )  # fmt: skip
     if bar is not None:
         bar.close()

@@ -135,6 +135,11 @@ class MujocoPlant:
             raise ConfigurationError(f"MujocoPlant needs a Plant, got {type(plant).__name__}")
         if plant.model_error:
             raise ConfigurationError("the MuJoCo plant loads the URDF as is: use model_error = 0")
+        if plant.robot.mimic_joints:
+            raise ConfigurationError(
+                f"{plant.robot.source} has mimic joints ({', '.join(plant.robot.mimic_joints)}); the MuJoCo plant "
+                "imports joints one by one, so use the Pinocchio plant or lock the group's leader (--lock)"
+            )
         self.plant = plant
         robot = plant.robot
         text, self.changes = mujoco_urdf(robot)

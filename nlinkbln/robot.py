@@ -95,6 +95,8 @@ class RobotModel:
         urdf_path: The URDF file it came from.
         package_dirs: Folders searched for ``package://`` mesh paths.
         locked_joints: Joints frozen with Pinocchio's reduced model, name -> position.
+        mimic: The model was built with its mimic joints (each follows its leader, which is the
+            actuated coordinate; forward dynamics then by CRBA and RNEA, see :attr:`aba`).
     """
 
     model: Any
@@ -104,19 +106,40 @@ class RobotModel:
     locked_joints: dict[str, float] = field(default_factory=dict)
     auto_locked: tuple[str, ...] = ()
     report: UrdfReport | None = field(default=None, repr=False)
+    mimic: bool = False
+    full_model: Any = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.data = self.model.createData()
+        # a mimic joint (Pinocchio's JointModelMimic, nv = 0) follows its leader: not a coordinate
+        self._actuated = [j for j in range(1, self.model.njoints) if self.model.joints[j].nv > 0]
+        #: Mimic joints of the model: name -> leader (their motion is the leader's, scaled).
+        self.mimic_joints = {
+            self.model.names[j]: (self.report.mimic.get(self.model.names[j], ("?",))[0] if self.report else "?")
+            for j in range(1, self.model.njoints)
+            if self.model.joints[j].nv == 0
+        }
+        #: Forward dynamics (model, data, q, v, tau) -> q'': Pinocchio's ABA, or, with mimic joints
+        #: (which ABA does not take), q'' = M^-1 (tau - RNEA(q, v, 0)) from CRBA and RNEA.
+        self.aba = _crba_forward(self.model.nv) if self.mimic_joints else pin.aba
+        #: The Coriolis matrix (model, data, q, v) -> C: Pinocchio's, or, with mimic joints (where
+        #: Pinocchio's returns the leader's part only, 0 on a lone gripper), S^T C_full(S q + c, S v) S
+        #: from the model with every joint a coordinate (the mimic joints' S q + c).
+        self.coriolis = pin.computeCoriolisMatrix if not self.mimic_joints else self._projected_coriolis()
         self.joints: tuple[JointInfo, ...] = tuple(self._joint_infos())
         self.n = len(self.joints)
         if self.n == 0:
             raise RobotModelError(
-                f"{self.urdf_path}: no actuated joint left"
-                + (f" after locking {sorted(self.locked_joints)}" if self.locked_joints else "")
-                + "; nlinkbln needs at least one revolute, continuous or prismatic joint"
+                f"{self.urdf_path}: "
+                + (
+                    f"no actuated joint left after locking {', '.join(sorted(self.locked_joints))}"
+                    if self.locked_joints
+                    else "has no revolute, continuous or prismatic joint (only fixed ones)"
+                )
+                + "; nlinkbln needs at least one to control"
             )
         self._continuous = np.array([j.kind == "continuous" for j in self.joints])
-        self._idx_q = np.array([self.model.joints[i].idx_q for i in range(1, self.model.njoints)])
+        self._idx_q = np.array([self.model.joints[i].idx_q for i in self._actuated])
         self._idx_q_c = np.ascontiguousarray(self._idx_q, dtype=np.int64)
         self._continuous_c = self._continuous.astype(np.int64)
         self.joint_names = tuple(j.name for j in self.joints)
@@ -173,17 +196,11 @@ class RobotModel:
                 '<limit lower="..." upper="..." effort="..." velocity="..."/>'
                 + (" or make it continuous" if jtype == "revolute" else "")
             )
-        with _quiet_stderr() as said:
-            try:
-                model = pin.buildModelFromUrdf(str(urdf))
-            except Exception as exc:  # pinocchio raises bare ValueError/RuntimeError
-                first = said().strip().splitlines()
-                why = _one_line(exc) + (f" (urdfdom: {first[0].removeprefix('Error:').strip()})" if first else "")
-                raise RobotModelError(f"{urdf}: Pinocchio could not read it: {why}") from None
-        _check_joint_kinds(model, urdf)
         auto: tuple[str, ...] = ()
         if locked_joints is None:
-            auto = tuple(j for j in report.grippers if j not in set(unlocked))
+            # an unlocked leader frees its mimic joints with it
+            free = set(unlocked) | {m for m, (leader, _, _) in report.mimic.items() if leader in set(unlocked)}
+            auto = tuple(j for j in report.grippers if j not in free)
             locked_joints = auto
         elif unlocked:
             locked_joints = [j for j in locked_joints if j not in set(unlocked)]
@@ -193,29 +210,44 @@ class RobotModel:
                 locked_joints = {**locked_joints, **extra}
             else:
                 locked_joints = [*locked_joints, *(j for j in also_locked if j not in locked_joints)]
+        free_mimic = _mimic_locks(report, locked_joints, urdf)
+        with _quiet_stderr() as said:
+            try:
+                model = pin.buildModelFromUrdf(str(urdf), mimic=bool(free_mimic))
+            except Exception as exc:  # pinocchio raises bare ValueError/RuntimeError
+                first = said().strip().splitlines()
+                why = _one_line(exc) + (f" (urdfdom: {first[0].removeprefix('Error:').strip()})" if first else "")
+                raise RobotModelError(f"{urdf}: Pinocchio could not read it: {why}") from None
+        _check_joint_kinds(model, urdf)
         locked = _resolve_locked(model, locked_joints, urdf)
-        for name, (leader, mult, off) in report.mimic.items():
-            if name not in locked:
-                raise RobotModelError(
-                    f"{urdf}: joint {name!r} mimics {leader!r} (q = {mult:g} q_{leader} + {off:g}); nlinkbln does "
-                    f"not drive mimic joints as independent ones: lock it (--lock {name})"
-                )
+        for name, (leader, mult, off) in report.mimic.items():  # a locked leader holds its mimics
+            if leader in locked and name not in free_mimic:
+                locked[name] = mult * locked[leader] + off
         for name in report.massless:
             if name not in locked:
                 raise RobotModelError(
                     f"{urdf}: joint {name!r} moves no mass (the links after it have zero mass and inertia), so "
                     f"nothing can be controlled there; lock it (--lock {name}) or give its links <inertial>"
                 )
+        full = None
+        if free_mimic:  # every joint a coordinate, for what Pinocchio's mimic support lacks (C)
+            with _quiet_stderr():
+                full = pin.buildModelFromUrdf(str(urdf))
+            if locked:
+                full = pin.buildReducedModel(full, *_lock_arguments(full, locked))
         if locked:
             model = pin.buildReducedModel(model, *_lock_arguments(model, locked))
+        auto = tuple(j for j in auto if j in locked)
         return cls(
             model=model,
             source=source or str(urdf),
             urdf_path=urdf.resolve(),
             package_dirs=dirs,
             locked_joints=locked,
-            auto_locked=tuple(j for j in auto if j in locked),
+            auto_locked=auto,
             report=report,
+            mimic=bool(free_mimic),
+            full_model=full,
         )
 
     @classmethod
@@ -297,7 +329,33 @@ class RobotModel:
     def coriolis_matrix(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """Coriolis/centrifugal matrix C(q, dq), the Christoffel form (M' - 2C skew)."""
         qp = self.to_pinocchio(self._check("q", q))
-        return pin.computeCoriolisMatrix(self.model, self.data, qp, self._check("dq", dq)).copy()
+        return np.array(self.coriolis(self.model, self.data, qp, self._check("dq", dq)))
+
+    def _projected_coriolis(self) -> Callable[..., np.ndarray]:
+        """C for a model with mimic joints, through the model without them (see :attr:`coriolis`)."""
+        full = self.full_model
+        if full is None or self.report is None:
+            raise RobotModelError(f"{self.urdf_path}: a model with mimic joints needs its full model for C")
+        fdata = full.createData()
+        names = [full.names[j] for j in range(1, full.njoints)]
+        col = {name: k for k, name in enumerate(self.model.names[j] for j in self._actuated)}
+        S = np.zeros((full.nv, len(col)))
+        c = np.zeros(full.nv)
+        for i, name in enumerate(names):
+            if full.joints[i + 1].nq != 1:
+                raise RobotModelError(f"{self.urdf_path}: mimic groups with continuous joints are not supported")
+            if name in col:
+                S[i, col[name]] = 1.0
+            else:
+                leader, mult, off = self.report.mimic[name]
+                S[i, col[leader]], c[i] = mult, off
+        idx = [self.model.joints[j].idx_q for j in self._actuated]
+
+        def coriolis(model: Any, data: Any, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+            qf = S @ np.asarray(q)[idx] + c
+            return S.T @ pin.computeCoriolisMatrix(full, fdata, qf, S @ v) @ S
+
+        return coriolis
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
         """Generalized gravity G(q) [N m or N]."""
@@ -306,7 +364,7 @@ class RobotModel:
     def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Joint accelerations q'' = M^-1 (tau - C dq - G) (ABA). No damping: see :class:`Plant`."""
         qp = self.to_pinocchio(self._check("q", q))
-        return pin.aba(self.model, self.data, qp, self._check("dq", dq), self._check("tau", tau)).copy()
+        return np.array(self.aba(self.model, self.data, qp, self._check("dq", dq), self._check("tau", tau)))
 
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """Joint torques M q'' + C dq + G (RNEA)."""
@@ -352,7 +410,7 @@ class RobotModel:
             return self.model, self.skeleton_model()
         urdf = str(self.urdf_path)
         try:
-            full = pin.buildModelFromUrdf(urdf)
+            full = pin.buildModelFromUrdf(urdf, mimic=self.mimic)
             geom = pin.buildGeomFromUrdf(full, urdf, pin.GeometryType.VISUAL, package_dirs=list(self.package_dirs))
         except Exception as exc:
             raise RobotModelError(f"{urdf}: cannot load the visual geometry: {_one_line(exc)}") from None
@@ -366,11 +424,17 @@ class RobotModel:
         f = np.asarray(factors, dtype=float)
         if f.shape != (self.model.njoints - 1,) or np.any(~(f > 0)):
             raise RobotModelError(f"need {self.model.njoints - 1} positive factors, got {f.tolist()}")
-        model = self.model.copy()
-        for k in range(1, model.njoints):
-            inertia = model.inertias[k]
-            model.inertias[k] = pin.Inertia(inertia.mass * f[k - 1], inertia.lever, inertia.inertia * f[k - 1])
-        return dataclasses.replace(self, model=model)
+        models = []
+        for base in (self.model, self.full_model):
+            if base is None:
+                models.append(None)
+                continue
+            model = base.copy()
+            for k in range(1, model.njoints):  # the same bodies in both (a mimic joint is still a joint)
+                inertia = model.inertias[k]
+                model.inertias[k] = pin.Inertia(inertia.mass * f[k - 1], inertia.lever, inertia.inertia * f[k - 1])
+            models.append(model)
+        return dataclasses.replace(self, model=models[0], full_model=models[1])
 
     def missing_mesh_links(self) -> list[str]:
         """Links whose visual meshes do not resolve (their recording falls back to the skeleton)."""
@@ -465,7 +529,7 @@ class RobotModel:
     def _joint_infos(self) -> list[JointInfo]:
         m = self.model
         out = []
-        for jid in range(1, m.njoints):
+        for jid in self._actuated:
             jm = m.joints[jid]
             short = jm.shortname()
             iq, iv = jm.idx_q, jm.idx_v
@@ -542,9 +606,10 @@ def load_robot(
     Args:
         spec: ``"paper-2dof"``, an example-robot-data name such as ``"ur5"`` or ``"panda"``,
             or a path to a URDF file.
-        locked_joints: Joints to freeze (names, or name -> position). None (default): for an
-            example-robot-data name its gripper and finger joints (Panda's fingers, say), for a
-            URDF path none. An empty list locks nothing.
+        locked_joints: Joints to freeze (names, or name -> position). None (default): the
+            gripper and finger joints (:attr:`nlinkbln.urdf.UrdfReport.grippers`: Panda's fingers,
+            a mimic group at the end of the chain), whatever the source, unless nothing else
+            would be left; ``unlocked`` keeps some. An empty list locks nothing.
         unlocked: Joints to keep free that the default would lock.
         also_locked: Joints to lock besides those (what ``--lock`` adds on the command line).
 
@@ -568,7 +633,7 @@ def load_robot(
     except (OSError, ValueError):
         exists = True  # from_urdf names the problem
     if s.lower().endswith((".urdf", ".xml")) or os.sep in s or exists:
-        return RobotModel.from_urdf(s, locked_joints=() if locked_joints is None else locked_joints, **kw)
+        return RobotModel.from_urdf(s, locked_joints=locked_joints, **kw)
     return RobotModel.from_example_robot_data(s, locked_joints=locked_joints, **kw)
 
 
@@ -585,9 +650,23 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
+def _crba_forward(nv: int) -> Callable[..., np.ndarray]:
+    """Forward dynamics for a model with mimic joints: M^-1 (tau - RNEA(q, v, 0))."""
+    zero = np.zeros(nv)
+
+    def forward(model: Any, data: Any, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        return np.linalg.solve(M, tau - pin.rnea(model, data, q, v, zero))
+
+    return forward
+
+
 def _check_joint_kinds(model: Any, urdf: Path) -> None:
     for jid in range(1, model.njoints):
         short = model.joints[jid].shortname()
+        if short == "JointModelMimic":
+            continue
         if short not in _REVOLUTE + _CONTINUOUS + _PRISMATIC or model.joints[jid].nv != 1:
             raise RobotModelError(
                 f"{urdf}: joint {model.names[jid]!r} ({short}) is not a one-DoF revolute, continuous or prismatic joint"
@@ -619,6 +698,29 @@ def _quiet_stderr() -> Iterator[Callable[[], str]]:
 def _default_package_dirs(urdf: Path) -> tuple[str, ...]:
     """``package://name/...`` is looked up in the ancestors of the URDF's folder."""
     return tuple(str(p) for p in list(urdf.resolve().parents)[:4])
+
+
+def _mimic_locks(report: UrdfReport, locked_joints: Any, urdf: Path) -> dict[str, tuple[str, float, float]]:
+    """The mimic joints that stay free and follow their leader.
+
+    A locked leader locks its mimic joints too (at multiplier q_leader + offset). A mimic joint
+    locked while its leader is free is refused, and so is a model mixing free and locked mimic
+    groups (Pinocchio cannot reduce a leader of a mimic model).
+    """
+    names = {locked_joints} if isinstance(locked_joints, str) else set(locked_joints or ())
+    free = {m: v for m, v in report.mimic.items() if m not in names and v[0] not in names}
+    for m, (leader, _, _) in report.mimic.items():
+        if m in names and leader not in names:
+            raise RobotModelError(
+                f"{urdf}: joint {m!r} mimics {leader!r}, which is free; lock the leader (--lock {leader}) to hold "
+                f"both, or neither (the mimic joint follows it)"
+            )
+    if free and any(v[0] in names for v in report.mimic.values()):
+        groups = sorted({v[0] for v in report.mimic.values()})
+        raise RobotModelError(
+            f"{urdf}: some mimic leaders are locked and some are free ({', '.join(groups)}); lock all of them or none"
+        )
+    return free
 
 
 def _lock_arguments(model: Any, locked: Mapping[str, float]) -> tuple[list[int], np.ndarray]:

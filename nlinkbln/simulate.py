@@ -10,7 +10,6 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from . import _integrate as K
 from ._checks import per_joint, positive_scalar
@@ -213,7 +212,8 @@ def evaluate(
         )
     out = {name: work.row(name).copy() for name in ("tau", "dtau", "e1", "e2", "qd", "dqd", "fdis")}
     out["barrier"] = work.row("bar").copy()
-    out["ddq"] = pin.aba(plant.true_robot.model, plant.true_robot.data, work.qp, dq, work.u).copy()
+    truth = plant.true_robot
+    out["ddq"] = np.array(truth.aba(truth.model, truth.data, work.qp, dq, work.u))
     out["zdot"] = work.k[0, 2 * n : 2 * n + nz].copy()
     return out
 

@@ -85,3 +85,25 @@ def test_the_nominal_pose_moves_where_gravity_would_take_most_of_a_limit(tmp_pat
     assert abs(robot.gravity(np.zeros(1))[0]) > 0.8 * 3.5  # at 0 it would take 84 % of the limit
     assert abs(robot.gravity(q0)[0]) <= 0.5 * 3.5
     assert dataclasses.replace(exp, duration=0.3).run().status == "completed"
+
+
+def test_check_takes_what_simulate_takes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 21.5: --lock, --unlock and --config; a joint without an effort limit is n/a in the table
+    and null in the JSON (it showed 0.00); errors point to check --help."""
+    import json
+
+    free = tmp_path / "free.urdf"
+    free.write_text(serial_chain_urdf(3).replace('effort="', 'effort="0" x="'))
+    assert main(["check", str(free), "--controller", "pd", "--duration", "0.2", "--lock", "j3", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert rows[0]["n"] == 2 and rows[0]["max_dtau_over_limit"] is None and rows[0]["passed"]
+    assert main(["check", str(free), "--controller", "pd", "--duration", "0.2"]) == 0
+    line = capsys.readouterr().out.splitlines()[1]
+    assert line.split()[5] == "n/a"
+    cfg = tmp_path / "ur5.toml"
+    cfg.write_text(dataclasses.replace(nb.Experiment.for_robot("ur5"), deadzone=nb.NoDeadzone()).to_toml())
+    assert main(["check", "--config", str(cfg), "--controller", "model-based", "--duration", "0.2", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert rows[0]["robot"] == "ur5" and rows[0]["n"] == 6 and rows[0]["passed"]
+    assert main(["check"]) == 2
+    assert "(see 'nlinkbln check --help')" in capsys.readouterr().err

@@ -251,11 +251,13 @@ def test_info_reports_missing_meshes_and_mimic(
             '<mimic joint="shoulder" multiplier="-0.5" offset="0.1"/></joint>',
         )
     )
-    assert main(["info", str(mimic), "--lock", "elbow"]) == 0
+    # issue 21.1: a mimic joint follows its leader (it was refused until locked, so info could not
+    # show its report); locking the mimic alone while its leader is free is refused
+    assert main(["info", str(mimic)]) == 0
     out = capsys.readouterr().out
     assert "mimic joints: elbow <- shoulder" in out and "q = -0.5 q_shoulder + 0.1" in out
-    assert main(["info", str(mimic)]) == 2
-    assert "joint 'elbow' mimics 'shoulder'" in capsys.readouterr().err
+    assert main(["info", str(mimic), "--lock", "elbow"]) == 2
+    assert "joint 'elbow' mimics 'shoulder', which is free; lock the leader" in capsys.readouterr().err
 
 
 def test_a_urdf_without_its_meshes_simulates_and_records(

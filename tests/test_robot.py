@@ -129,11 +129,13 @@ def test_locked_joints_reduce_the_model(robots: dict[str, nb.RobotModel]) -> Non
     assert "panda_finger_joint1" not in panda.joint_names
     assert panda.locked_joints == {"panda_finger_joint1": 0.0, "panda_finger_joint2": 0.0}
     assert nb.load_robot("panda").auto_locked == ("panda_finger_joint1", "panda_finger_joint2")  # the default
-    # finger 2 mimics finger 1: with nothing locked it is refused by name, locked it is fine
-    with pytest.raises(nb.RobotModelError, match="'panda_finger_joint2' mimics 'panda_finger_joint1'.*--lock"):
-        nb.load_robot("panda", locked_joints=[])
-    assert nb.load_robot("panda", locked_joints=["panda_finger_joint2"]).n == 8
-    assert nb.load_robot("panda", unlocked=["panda_finger_joint1"]).n == 8
+    # finger 2 mimics finger 1 (issue 21.1): with nothing locked it follows finger 1, which is the
+    # coordinate; unlocking finger 1 frees both; locking finger 2 alone is refused by name
+    free = nb.load_robot("panda", locked_joints=[])
+    assert free.n == 8 and free.mimic_joints == {"panda_finger_joint2": "panda_finger_joint1"}
+    assert nb.load_robot("panda", unlocked=["panda_finger_joint1"]).joint_names == free.joint_names
+    with pytest.raises(nb.RobotModelError, match="'panda_finger_joint2' mimics 'panda_finger_joint1', which is free"):
+        nb.load_robot("panda", locked_joints=["panda_finger_joint2"])
 
 
 def test_grippers_lock_by_default_and_massless_joints_are_refused() -> None:
@@ -220,7 +222,7 @@ def test_no_actuated_joint(tmp_path: Path) -> None:
       <inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>
       <joint name="weld" type="fixed"><parent link="a"/><child link="b"/></joint></robot>""",
     )
-    with pytest.raises(nb.RobotModelError, match="fixed.urdf: no actuated joint"):
+    with pytest.raises(nb.RobotModelError, match="fixed.urdf: has no revolute, continuous or prismatic joint"):
         nb.load_robot(p)
 
 

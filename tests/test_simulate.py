@@ -161,7 +161,7 @@ def test_function_reference(plant: nb.Plant) -> None:
         ({"dt": 1.0, "duration": 0.5}, "longer than duration"),
         ({"q0": [0.006, 0.0]}, "initial error .* joint 'joint1' is not below the bound"),
         ({"q0": [0.0, 0.0, 0.0]}, "q0 has 3 entries but the robot has 2 joints"),
-        ({"record_every": 0}, "record_every must be >= 1"),
+        ({"record_every": 0}, "record_every must be a whole number >= 1"),
     ],
 )
 def test_bad_simulation_settings(plant: nb.Plant, kw: dict, msg: str) -> None:
