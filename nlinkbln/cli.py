@@ -363,6 +363,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"nlinkbln: {exp.controller.name} on {robot.source} ({robot.n} joints), {exp.duration:g} s at dt = {exp.dt:g} s",
             file=sys.stderr,
         )
+        print(f"nlinkbln: {robot.root_note()}", file=sys.stderr)
         if exp.notes:
             print(f"nlinkbln: {exp.notes}", file=sys.stderr)
         print(f"nlinkbln: {exp.describe()}", file=sys.stderr)
@@ -389,10 +390,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from .recording import record
 
         record(path, out / "motion.html", visual=args.visual)
-    e = ", ".join(f"{v:.3g}" for v in summary["max_abs_e1"])
+    ratio = [e / b for e, b in zip(summary["max_abs_e1"], summary["bound"], strict=True)]
+    worst = max(range(len(ratio)), key=ratio.__getitem__)
     print(
-        f"nlinkbln: {result.status} at t = {result.t_end:.3f} s; max |e1| = [{e}] (b = "
-        f"{', '.join(f'{v:g}' for v in summary['bound'])}); wrote {out}/",
+        f"nlinkbln: {result.status} at t = {result.t_end:.3f} s; worst joint {result.joint_names[worst]!r}: max |e1| = "
+        f"{summary['max_abs_e1'][worst]:.3g} ({ratio[worst]:.3g} b); wrote {out}/",
         file=sys.stderr,
     )
     if result.status == "interrupted":

@@ -199,6 +199,12 @@ class SimulationResult:
             **_gains(ctrl, self.n),
             "max_abs_e1": self.max_abs_e1().tolist(),
             "rms_e1": _nan_to_none(self.rms_e1()),
+            "rms_e1_after_s": 5.0,
+            **(
+                {"rms_e1_note": "null: the run ends before t = 5 s, the start-up transient the RMS leaves out"}
+                if self.t_end <= 5.0
+                else {}
+            ),  # fmt: skip
             "violated": self.violated(),
             "first_violation_time": fv,
             "min_barrier_margin": self.min_barrier_margin().tolist(),

@@ -34,6 +34,8 @@ __all__ = [
 ]
 
 #: Joint kinds nlinkbln supports, by Pinocchio short name prefix.
+#: The skeleton's link colours where the URDF gives none (RGBA).
+SKELETON_COLOURS = ((0.91, 0.45, 0.10, 1.0), (0.20, 0.24, 0.30, 1.0))
 _REVOLUTE = ("JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned")
 _CONTINUOUS = ("JointModelRUBX", "JointModelRUBY", "JointModelRUBZ", "JointModelRevoluteUnboundedUnaligned")
 _PRISMATIC = ("JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned")
@@ -468,7 +470,9 @@ class RobotModel:
             body = next(
                 (f.name for f in m.frames if f.parentJoint == jid and f.type == pin.FrameType.BODY), m.names[jid]
             )
-            rgba = np.array(colours.get(body, (0.55, 0.6, 0.68, 1.0)))
+            # without a URDF colour: links alternate a warm orange and a dark slate, which stand out
+            # on meshcat's pale blue background (the old pale blue-grey did not)
+            rgba = np.array(colours.get(body, SKELETON_COLOURS[jid % 2]))
             ends = [m.jointPlacements[c].translation for c in children.get(jid, [])]
             if jid > 0 and not ends:
                 ends = [m.inertias[jid].lever]
@@ -500,7 +504,8 @@ class RobotModel:
 
     def describe(self) -> str:
         """A human-readable table of the joints (what ``nlinkbln info`` prints)."""
-        lines = [f"{self.source}: {self.n} actuated joints (URDF {self.urdf_path})"]
+        lines = [f"{self.source}: {self.n} actuated joint{'s' if self.n != 1 else ''} (URDF {self.urdf_path})"]
+        lines.append(self.root_note())
         note = EXAMPLE_ROBOT_NOTES.get(self.source)
         if note:
             lines.append(f"note: {note}")
@@ -510,21 +515,31 @@ class RobotModel:
             lines.append(
                 f"(gripper/finger joints locked by default: {', '.join(self.auto_locked)}; --unlock NAME keeps one)"
             )
+        w = max(24, *(len(j.name) + 2 for j in self.joints))
         lines.append(
-            f"{'joint':<24}{'type':<12}{'lower':>9}{'upper':>9}{'vel':>8}{'effort':>9}{'damping':>9}{'mass kg':>9}"
+            f"{'joint':<{w}}{'type':<12}{'lower':>9}{'upper':>9}{'vel':>8}{'effort':>9}{'damping':>9}{'mass kg':>9}"
         )
         for j in self.joints:
+            effort = "none" if not (np.isfinite(j.effort_limit) and j.effort_limit > 0) else f"{j.effort_limit:.3g}"
             lines.append(
-                f"{j.name:<24}{j.kind:<12}{j.lower:>9.3g}{j.upper:>9.3g}{j.velocity_limit:>8.3g}"
-                f"{j.effort_limit:>9.3g}{j.damping:>9.3g}{j.child_mass:>9.3g}"
+                f"{j.name:<{w}}{j.kind:<12}{j.lower:>9.3g}{j.upper:>9.3g}{j.velocity_limit:>8.3g}"
+                f"{effort:>9}{j.damping:>9.3g}{j.child_mass:>9.3g}"
             )
         total = sum(self.model.inertias[i].mass for i in range(1, self.model.njoints))
         lines.append(
             f"total moving mass {total:.3f} kg, gravity {tuple(float(g) for g in self.model.gravity.linear)} m/s^2"
         )
         if self.report is not None:
-            lines.extend(self.report.lines())
+            lines.extend(self.report.lines(skip=set(self.locked_joints)))
         return "\n".join(lines)
+
+    def root_note(self) -> str:
+        """One line: the root link is bolted to the world (nlinkbln simulates fixed-base robots)."""
+        root = self.report.root if self.report is not None and self.report.root else "the root link"
+        return (
+            f"base: {root!r} is fixed to the world (nlinkbln simulates fixed-base robots; a legged, wheeled or "
+            "humanoid robot runs as if bolted down by that link)"
+        )
 
     def _joint_infos(self) -> list[JointInfo]:
         m = self.model

@@ -62,6 +62,7 @@ class UrdfReport:
             torque its subtree can need.
         meshes: Every visual mesh.
         colours: Link -> RGBA of its first visual's material, where given.
+        root: The root link (bolted to the world).
     """
 
     path: Path
@@ -73,21 +74,30 @@ class UrdfReport:
     placeholder_efforts: dict[str, float] = field(default_factory=dict)
     meshes: list[MeshRef] = field(default_factory=list)
     colours: dict[str, tuple[float, float, float, float]] = field(default_factory=dict)
+    root: str = ""
 
     @property
     def missing_meshes(self) -> list[MeshRef]:
         """The meshes that do not resolve to a file."""
         return [m for m in self.meshes if m.resolved is None]
 
-    def warnings(self) -> list[str]:
-        """One line per finding worth a user's attention."""
+    def warnings(self, skip: set[str] | frozenset[str] = frozenset()) -> list[str]:
+        """One line per finding worth a user's attention (none about the joints in ``skip``: locked)."""
         out = []
         for name, (leader, mult, off) in self.mimic.items():
-            out.append(f"joint {name!r} mimics {leader!r} (q = {mult:g} q_{leader} + {off:g})")
+            if name not in skip:
+                out.append(f"joint {name!r} mimics {leader!r} (q = {mult:g} q_{leader} + {off:g})")
         for name in self.massless:
-            out.append(f"joint {name!r} moves no mass (its links have zero mass and inertia)")
-        for name, e in self.placeholder_efforts.items():
-            out.append(f"joint {name!r} has effort {e:g}: " + ("no limit" if e <= 0 else "looks like a placeholder"))
+            if name not in skip:
+                out.append(f"joint {name!r} moves no mass (its links have zero mass and inertia)")
+        shown = {k: e for k, e in self.placeholder_efforts.items() if k not in skip}
+        same = {e for e in shown.values() if e > 0}
+        if len(shown) > 2 and len(same) == 1 and len(shown) == sum(e > 0 for e in shown.values()):
+            out.append(f"joints {', '.join(shown)} all have effort {same.pop():g}: looks like a placeholder")
+        else:
+            for name, e in shown.items():
+                out.append(f"joint {name!r} " + ("has no effort limit (0 or missing)" if e <= 0 else
+                                                 f"has effort {e:g}: looks like a placeholder"))  # fmt: skip
         missing = self.missing_meshes
         if missing:
             links = sorted({m.link for m in missing})
@@ -97,15 +107,20 @@ class UrdfReport:
             )
         return out
 
-    def lines(self) -> list[str]:
-        """The summary ``nlinkbln info`` prints under the joint table."""
+    def lines(self, skip: set[str] | frozenset[str] = frozenset()) -> list[str]:
+        """The summary ``nlinkbln info`` prints under the joint table (``skip``: see :meth:`warnings`)."""
         found = len(self.meshes) - len(self.missing_meshes)
+        groups: dict[str, list[str]] = {}
+        for k, v in self.mimic.items():
+            groups.setdefault(v[0], []).append(k)
         out = [
-            f"mimic joints: {', '.join(f'{k} <- {v[0]}' for k, v in self.mimic.items()) or 'none'}",
+            "mimic groups: "
+            + ("; ".join(f"{lead} leads {', '.join(ms)}" for lead, ms in groups.items()) or "none")
+            + (f" (mimic joints: {', '.join(f'{k} <- {v[0]}' for k, v in self.mimic.items())})" if self.mimic else ""),
             f"gripper/finger joints: {', '.join(self.grippers) or 'none'}",
             f"meshes found: {found} of {len(self.meshes)}",
         ]
-        return out + [f"warning: {w}" for w in self.warnings()]
+        return out + [f"warning: {w}" for w in self.warnings(skip)]
 
 
 def parse_xml(urdf: Path) -> ET.Element:
@@ -158,6 +173,12 @@ def check_urdf(urdf: Path) -> ET.Element:
             raise RobotModelError(f"{urdf}: joint {name!r} has unsupported type {jtype!r}")
     check_tree(root, urdf)
     return root
+
+
+def root_link(root: ET.Element) -> str:
+    """The one link that is no joint's child (after :func:`check_tree`)."""
+    children = {c.get("link") for j in root.findall("joint") for c in j.findall("child")}
+    return next(link.get("name") or "" for link in root.findall("link") if link.get("name") not in children)
 
 
 #: The most moving joints a URDF may have (Pinocchio's data for a 400-link chain takes 4.1 GB).
@@ -369,7 +390,7 @@ def inspect_urdf(path: str | Path, package_dirs: Sequence[str | Path] = ()) -> U
     import yourdfpy
 
     urdf = Path(path)
-    check_urdf(urdf)  # the XML, the joint kinds and the tree, before yourdfpy walks it
+    xml_root = check_urdf(urdf)  # the XML, the joint kinds and the tree, before yourdfpy walks it
     logging.getLogger("yourdfpy").setLevel(logging.CRITICAL)  # it logs errors it recovers from
     try:
         u = yourdfpy.URDF.load(
@@ -384,7 +405,7 @@ def inspect_urdf(path: str | Path, package_dirs: Sequence[str | Path] = ()) -> U
             f"{urdf}: not a readable URDF ({type(exc).__name__}: {' '.join(str(exc).split())})"
         ) from None
     robot = u.robot
-    rep = UrdfReport(path=urdf)
+    rep = UrdfReport(path=urdf, root=root_link(xml_root))
     children: dict[str, list] = {}
     for j in robot.joints:
         children.setdefault(j.parent, []).append(j)
@@ -424,6 +445,11 @@ def inspect_urdf(path: str | Path, package_dirs: Sequence[str | Path] = ()) -> U
         static = mass * 9.81 * (reach if j.type != "prismatic" else 1.0)
         if effort <= 0.0 or (static > 0 and effort > PLACEHOLDER_RATIO * static):
             rep.placeholder_efforts[j.name] = effort
+    efforts = {
+        j.name: float(j.limit.effort) if (j.limit is not None and j.limit.effort is not None) else 0.0 for j in moving
+    }
+    if len(efforts) >= 3 and len(set(efforts.values())) == 1 and next(iter(efforts.values())) > 0:
+        rep.placeholder_efforts = dict(efforts)  # one number for joints of different loads: all or none
     names = [j.name for j in moving]
     by_name = [n for n in names if any(w in n.lower() for w in GRIPPER_WORDS)]
     leaders = {v[0] for v in rep.mimic.values()}

@@ -121,3 +121,44 @@ def test_a_gripper_alone_runs_on_its_leader(tmp_path: Path) -> None:
     p.write_text(text)
     robot = nb.load_robot(p)
     assert robot.joint_names == ("left_knuckle",) and not robot.auto_locked
+
+
+def test_info_says_the_base_is_fixed_and_reads_well(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 21.6-7: the root link is bolted to the world, said once; one joint is '1 actuated joint';
+    a 24-character name does not run into the type column; a joint without an effort limit reads
+    'none' in the table and the same in the warning; equal placeholder efforts are flagged all at
+    once; locked joints get no warning."""
+    from nlinkbln.chain import serial_chain_urdf
+    from nlinkbln.cli import main
+
+    text = serial_chain_urdf(3).replace('name="j1"', 'name="a_very_long_joint_name_01"')
+    text = text.replace("a_very_long_joint_name_01", "a_very_long_joint_name_01", 1)
+    import re
+
+    text = re.sub(r'effort="[^"]*"', 'effort="300"', text)
+    p = tmp_path / "kuka_like.urdf"
+    p.write_text(text)
+    assert main(["info", str(p), "--lock", "j3"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("is fixed to the world") == 1 and "2 actuated joints" in out
+    row = next(line for line in out.splitlines() if line.startswith("a_very_long_joint_name_01"))
+    assert row.split()[1] == "revolute"
+    warn = [line for line in out.splitlines() if line.startswith("warning:")]
+    assert warn == [  # every joint at 300 is flagged, the locked j3 is not mentioned
+        "warning: joint 'a_very_long_joint_name_01' has effort 300: looks like a placeholder",
+        "warning: joint 'j2' has effort 300: looks like a placeholder",
+    ]
+    one = tmp_path / "one.urdf"
+    one.write_text(re.sub(r'effort="[^"]*"', 'effort="0"', serial_chain_urdf(1)))
+    assert main(["info", str(one)]) == 0
+    out = capsys.readouterr().out
+    assert "1 actuated joint " in out and "has no effort limit (0 or missing)" in out
+    assert next(line for line in out.splitlines() if line.startswith("j1")).split()[5] == "none"
+
+
+def test_equal_placeholder_efforts_are_flagged_together() -> None:
+    from nlinkbln.urdf import UrdfReport
+
+    rep = UrdfReport(path=Path("x"), placeholder_efforts={"j1": 300.0, "j2": 300.0, "j7": 300.0})
+    assert rep.warnings() == ["joints j1, j2, j7 all have effort 300: looks like a placeholder"]
+    assert rep.warnings(skip={"j7"})[0].startswith("joint 'j1' has effort 300")
