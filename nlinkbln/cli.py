@@ -406,10 +406,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _say_fallback(robot: Any, visual: str) -> None:
-    missing = robot.missing_mesh_links()
+    missing = robot.fallback_links
     if visual == "auto" and missing:
         print(
-            f"nlinkbln: meshes missing for links {', '.join(missing)}: the recording draws the skeleton from the model",
+            f"nlinkbln: meshes missing or unreadable for links {', '.join(missing)}: the recording draws those "
+            "links as the skeleton",
             file=sys.stderr,
         )
 
@@ -473,7 +474,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     info = record(args.result, args.out, fps=args.fps, speed=args.speed, ghost=not args.no_ghost, visual=args.visual)
     if info["fallback_links"]:
         print(
-            f"nlinkbln: meshes missing for links {', '.join(info['fallback_links'])}: drew the skeleton from the model",
+            f"nlinkbln: meshes missing or unreadable for links {', '.join(info['fallback_links'])}: drew those links "
+            "as the skeleton",
             file=sys.stderr,
         )
     print(f"nlinkbln: wrote {args.out} ({info['frames']} frames, {info['bytes'] / 1e6:.2f} MB, {info['visual']})")

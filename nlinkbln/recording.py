@@ -159,8 +159,9 @@ def record(
 
     Returns:
         ``{"frames", "bytes", "seconds", "visual", "fallback_links"}``: ``visual`` is what was
-        drawn (``"meshes"`` or ``"skeleton"``), ``fallback_links`` the links whose meshes were
-        missing.
+        drawn (``"meshes"``, some links perhaps as the skeleton, or ``"skeleton"``),
+        ``fallback_links`` the links drawn as the skeleton because their meshes were missing or
+        unreadable.
 
     Raises:
         ResultFileError: Missing or unreadable result, or its robot cannot be found.
@@ -178,8 +179,8 @@ def record(
     if robot.n != res.n:
         raise ResultFileError(f"the result has {res.n} joints but robot {robot.source!r} has {robot.n}")
     model, vmodel = robot.visual_model(visual)
-    missing = robot.missing_mesh_links()
-    drawn = "skeleton" if visual == "skeleton" or (visual == "auto" and missing) else "meshes"
+    missing = robot.fallback_links
+    drawn = "skeleton" if visual == "skeleton" or not any(o.meshPath for o in vmodel.geometryObjects) else "meshes"
     idx, _, _ = _frames(res, fps, speed)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -241,7 +242,7 @@ def record(
         "bytes": out.stat().st_size,
         "seconds": time.perf_counter() - t0,
         "visual": drawn,
-        "fallback_links": missing if drawn == "skeleton" else [],
+        "fallback_links": missing,
     }
 
 

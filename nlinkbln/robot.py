@@ -398,28 +398,56 @@ class RobotModel:
         """(model, visual GeometryModel), reduced like :attr:`model`.
 
         Args:
-            visual: ``"meshes"``: the URDF's visuals (meshes resolved relative to the URDF and
-                through ``package://`` with :attr:`package_dirs`); ``"skeleton"``: the fallback
-                drawn from the model (:meth:`skeleton_model`); ``"auto"`` (default): the URDF's
-                visuals when every mesh resolves, else the skeleton.
+            visual: ``"meshes"``: the URDF's visuals (meshes resolved as urdfdom does: relative to
+                the URDF, ``file://`` relative or absolute, ``package://`` through
+                :attr:`package_dirs`); ``"skeleton"``: the fallback drawn from the model
+                (:meth:`skeleton_model`); ``"auto"`` (default): the URDF's visuals, with every link
+                whose mesh is missing or cannot be read drawn as the skeleton instead (those links
+                are in :attr:`fallback_links` afterwards). OBJ meshes are normalised on the way in
+                (trimesh: faces with and without texture coordinates mixed in one file are not
+                drawn by the browser's loader).
 
         Raises:
             RobotModelError: ``"meshes"`` and a mesh cannot be found or read; an unknown ``visual``.
         """
         if visual not in ("auto", "meshes", "skeleton"):
             raise RobotModelError(f"visual must be auto, meshes or skeleton, got {visual!r}")
-        if visual == "skeleton" or (visual == "auto" and self.missing_mesh_links()):
+        self.fallback_links: list[str] = []
+        if visual == "skeleton":
+            return self.model, self.skeleton_model()
+        from .meshes import loadable_visuals
+
+        text, fallback, has_visuals = loadable_visuals(self.urdf_path, self.package_dirs)
+        if fallback and visual == "meshes":
+            raise RobotModelError(
+                f"{self.urdf_path}: the meshes of links {', '.join(fallback)} cannot be found or read; "
+                "use --visual auto (those links as the skeleton) or --visual skeleton"
+            )
+        if not has_visuals:  # nothing of the URDF's own is left to draw
+            self.fallback_links = sorted(fallback) or [self.model.names[j] for j in self._actuated]
             return self.model, self.skeleton_model()
         urdf = str(self.urdf_path)
         try:
-            full = pin.buildModelFromUrdf(urdf, mimic=self.mimic)
-            geom = pin.buildGeomFromUrdf(full, urdf, pin.GeometryType.VISUAL, package_dirs=list(self.package_dirs))
-        except Exception as exc:
-            raise RobotModelError(f"{urdf}: cannot load the visual geometry: {_one_line(exc)}") from None
-        if not self.locked_joints:
-            return full, geom
-        model, geoms = pin.buildReducedModel(full, [geom], *_lock_arguments(full, self.locked_joints))
-        return model, geoms[0]
+            with _quiet_stderr():
+                full = pin.buildModelFromUrdf(urdf, mimic=self.mimic)
+                geom = pin.buildGeomFromUrdfString(
+                    full, text, pin.GeometryType.VISUAL, package_dirs=list(self.package_dirs)
+                )
+        except Exception as exc:  # what a C++ loader says is no use to the user: one line, no source path
+            raise RobotModelError(
+                f"{urdf}: cannot load the visual geometry ({type(exc).__name__}); use --visual skeleton"
+            ) from None
+        model = full
+        if self.locked_joints:
+            model, geoms = pin.buildReducedModel(full, [geom], *_lock_arguments(full, self.locked_joints))
+            geom = geoms[0]
+        if fallback:
+            joints = {f.parentJoint for f in model.frames if f.name in set(fallback)}
+            for obj in self.skeleton_model().geometryObjects:
+                if obj.parentJoint in joints:
+                    geom.addGeometryObject(obj)
+            self.fallback_links = sorted(fallback)
+        return model, geom
 
     def with_scaled_inertias(self, factors: Any) -> RobotModel:
         """A copy whose body k (after locking) has mass and rotational inertia times factors[k]."""

@@ -268,14 +268,14 @@ def test_a_urdf_without_its_meshes_simulates_and_records(
                  "--no-plots", "--quiet"])  # fmt: skip
     err = capsys.readouterr().err
     assert code == 0, err
-    assert err.count("meshes missing for links base, fore, upper") == 1  # said once, before the run
+    assert err.count("meshes missing or unreadable for links base, fore, upper") == 1  # said once, before the run
     html = out / "motion.html"
     cmds = _commands(html.read_text())
     objects = [c["path"] for c in cmds if c["type"] == "set_object" and "/robot/visuals/" in c["path"]]
     assert any("link" in p for p in objects) and any("inertia" in p for p in objects)
     assert main(["simulate", "--robot", str(meshless_run), "--duration", "0.1", "--out", str(tmp_path / "m"),
                  "--record", "--visual", "meshes", "--quiet"]) == 2  # fmt: skip
-    assert "cannot load the visual geometry" in capsys.readouterr().err
+    assert "the meshes of links base, fore, upper cannot be found or read" in capsys.readouterr().err
     assert not (tmp_path / "m" / "result.npz").exists()  # refused before simulating
 
 
@@ -338,3 +338,90 @@ def test_an_unrelated_meshcat_server_is_not_counted(tmp_path: Path) -> None:
             assert len(_meshcat_processes()) == 1
     finally:
         os.kill(pid, signal.SIGKILL)
+
+
+# ------------------------------------------------------------ issue 21.3-4: meshes from the wild
+MESH_URDF = """<?xml version="1.0"?>
+<robot name="meshy">
+  <link name="base"/>
+  <joint name="shoulder" type="revolute"><parent link="base"/><child link="upper"/><origin xyz="0 0 0.1"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="60" velocity="3"/></joint>
+  <link name="upper">
+    <inertial><origin xyz="0 0 0.2"/><mass value="1.5"/><inertia ixx="0.03" ixy="0" ixz="0" iyy="0.03" iyz="0" izz="0.002"/></inertial>
+    <visual><origin xyz="0 0 0.2"/><geometry><mesh filename="file://meshes/upper.obj"/></geometry>
+      <material name="red"><color rgba="1 0 0 1"/></material></visual>
+  </link>
+  <joint name="elbow" type="revolute"><parent link="upper"/><child link="fore"/><origin xyz="0 0 0.4"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="30" velocity="3"/></joint>
+  <link name="fore">
+    <inertial><origin xyz="0 0 0.2"/><mass value="0.8"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.001"/></inertial>
+    <visual><origin xyz="0 0 0.2"/><geometry><mesh filename="meshes/fore.obj"/></geometry>
+      <material name="green"><color rgba="0 1 0 1"/></material></visual>
+  </link>
+  <joint name="wrist" type="revolute"><parent link="fore"/><child link="hand"/><origin xyz="0 0 0.4"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="10" velocity="3"/></joint>
+  <link name="hand">
+    <inertial><origin xyz="0 0 0.05"/><mass value="0.2"/><inertia ixx="1e-3" ixy="0" ixz="0" iyy="1e-3" iyz="0" izz="1e-4"/></inertial>
+    <visual><geometry><mesh filename="file://meshes/gone.stl"/></geometry></visual>
+  </link>
+</robot>
+"""
+
+
+def _mixed_obj(size: tuple[float, float, float]) -> str:
+    """A box whose first half of faces carry texture coordinates and the rest do not (as pybullet's
+    franka link5.obj): the browser's OBJ loader draws nothing of such a file."""
+    import trimesh
+
+    box = trimesh.creation.box(size)
+    lines = ["o mixed", *(f"v {a:.6f} {b:.6f} {c:.6f}" for a, b, c in box.vertices), "vt 0 0", "vt 1 0", "vt 0 1"]
+    for k, (a, b, c) in enumerate(box.faces + 1):
+        lines.append(f"f {a}/1 {b}/2 {c}/3" if k < len(box.faces) // 2 else f"f {a} {b} {c}")
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture(scope="module")
+def meshy(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("meshy")
+    (folder / "meshes").mkdir()
+    (folder / "meshes" / "upper.obj").write_text(_mixed_obj((0.08, 0.08, 0.4)))
+    (folder / "meshes" / "fore.obj").write_text(_mixed_obj((0.06, 0.06, 0.4)))
+    urdf = folder / "meshy.urdf"
+    urdf.write_text(MESH_URDF)
+    return urdf
+
+
+def test_file_meshes_resolve_and_a_missing_one_falls_back_alone(meshy: Path, tmp_path: Path) -> None:
+    """Issue 21.3: file://meshes/... resolves relative to the URDF's folder (record exited 2 for
+    gym-ignition's panda); the link whose mesh is missing is drawn as the skeleton and the other
+    links keep their meshes; OBJ files are normalised (21.4)."""
+    robot = nb.load_robot(meshy)
+    assert [m.link for m in robot.report.missing_meshes] == ["hand"]
+    r = nb.simulate(nb.Plant(robot), nb.ModelBased(barrier=nb.LogBarrier(0.05)), nb.Sinusoid(amplitude=0.3),
+                    duration=0.2)  # fmt: skip
+    info = record(r, tmp_path / "meshy.html")
+    assert info["visual"] == "meshes" and info["fallback_links"] == ["hand"]
+    objects = [c for c in _commands((tmp_path / "meshy.html").read_text()) if c["type"] == "set_object"]
+    paths = [c["path"] for c in objects]
+    assert any("upper" in p for p in paths) and any("fore" in p for p in paths)
+    assert any("hand" in p and ("_link" in p or "_inertia" in p) for p in paths)  # the skeleton of the hand
+    # the OBJ sent to the browser is trimesh's: every face in one form
+    upper = next(c for c in objects if c["path"].endswith("robot/visuals/upper_0"))
+    text = upper["object"]["geometries"][0]["data"]
+    faces = [line.split()[1:] for line in text.splitlines() if line.startswith("f ")]
+    assert len(faces) == 12 and len({"/" in v for f in faces for v in f}) == 1
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (.ci/run installs it)")
+def test_chromium_draws_every_link_of_mixed_face_objs(meshy: Path, tmp_path: Path) -> None:
+    """Issue 21.4: both OBJ links are drawn (red and green pixels), the hand as the skeleton."""
+    r = nb.simulate(nb.Plant(nb.load_robot(meshy)), nb.ModelBased(barrier=nb.LogBarrier(0.05)),
+                    nb.Sinusoid(amplitude=0.05), duration=0.2)  # fmt: skip
+    record(r, tmp_path / "meshy.html", ghost=False)
+    img = _screenshot(tmp_path / "meshy.html", tmp_path / "meshy.png")
+    R, G, B = img[..., 0], img[..., 1], img[..., 2]
+    red = np.mean((R > 90) & (R > 2.0 * G) & (R > 2.0 * B))
+    green = np.mean((G > 90) & (G > 2.0 * R) & (G > 2.0 * B))
+    assert red > 0.002 and green > 0.002, (red, green)
+    print(f"mixed-face OBJs: red {100 * red:.2f} %, green {100 * green:.2f} % of the pixels")
