@@ -5,7 +5,32 @@ Implements W. He, A. O. David, Z. Yin, C. Sun, "Neural Network Control of a Robo
 Manipulator With Input Deadzone and Output Constraint", IEEE Trans. SMC: Systems, 46(6), 2016.
 """
 
-from ._numba_cache import choose_cache_dir, install_cache_locator
+
+def _exit_on_interrupt_while_importing() -> None:
+    """On the command line, Ctrl-C during the imports (numba, Pinocchio: about a second) exits 130
+    with one line instead of a traceback; ``nlinkbln.cli.main`` restores KeyboardInterrupt once the
+    imports are done."""
+    import os
+    import signal
+    import sys
+
+    if os.path.basename(sys.argv[0] if sys.argv else "") != "nlinkbln":
+        return
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        return
+
+    def leave(signum: int, frame: object) -> None:
+        sys.stderr.write("nlinkbln: interrupted\n")
+        os._exit(130)
+
+    signal.signal(signal.SIGINT, leave)
+    globals()["_import_interrupt"] = leave
+
+
+_import_interrupt = None  # the handler above, while it is installed
+_exit_on_interrupt_while_importing()
+
+from ._numba_cache import choose_cache_dir, install_cache_locator  # noqa: E402
 
 choose_cache_dir()  # before numba is imported: it reads NUMBA_CACHE_DIR once
 install_cache_locator()  # before any kernel is defined: a cached kernel is stale when any module changes

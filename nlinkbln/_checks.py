@@ -86,6 +86,8 @@ def output_file(name: str, path: Any) -> Path:
     p = Path(path)
     if p.is_dir():
         raise ConfigurationError(f"{name} {str(p)!r} is a directory; give a file name, e.g. {str(p / 'motion.html')!r}")
+    if p.exists() and not p.is_file():  # a device node, a FIFO, a socket: replacing it would destroy it
+        raise ConfigurationError(f"{name} {str(p)!r} exists and is not a regular file; give a new path or a file")
     _no_file_above(name, p.parent)
     return p
 

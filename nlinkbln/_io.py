@@ -35,3 +35,48 @@ def write_atomic(path: Path, write: Callable[[IO[Any]], object], *, text: bool =
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def save_figure(fig: Any, path: Path, **kw: Any) -> None:
+    """``fig.savefig`` to ``path`` atomically: a kill mid-write leaves the old file or none, never
+    a truncated PNG beside a result that says completed."""
+    fmt = path.suffix.lstrip(".") or "png"
+    write_atomic(Path(path), lambda fh: fig.savefig(fh, format=fmt, **kw))
+
+
+def write_json(path: Path, doc: Any) -> None:
+    """JSON to ``path`` atomically, NaN and infinities written as null (JSON has neither)."""
+    import json
+    import math
+
+    def clean(v: Any) -> Any:
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        return v
+
+    text = json.dumps(clean(doc), indent=2, allow_nan=False, default=str) + "\n"
+    write_atomic(Path(path), lambda fh: fh.write(text), text=True)
+
+
+#: The marker a run leaves in its out folder until it ends (a killed run leaves it behind).
+IN_PROGRESS = "IN_PROGRESS"
+
+
+def begin_run(folder: Path, what: str) -> None:
+    """Mark ``folder`` as holding a run in progress and clear a killed run's temporaries."""
+    import time
+
+    for stale in folder.glob("*.tmp"):
+        stale.unlink(missing_ok=True)
+    write_atomic(
+        folder / IN_PROGRESS, lambda fh: fh.write(f"{what}\nstarted {time.ctime()}, pid {os.getpid()}\n"), text=True
+    )
+
+
+def end_run(folder: Path) -> None:
+    """The run in ``folder`` ended (completed, stopped early or interrupted): its files are whole."""
+    (folder / IN_PROGRESS).unlink(missing_ok=True)

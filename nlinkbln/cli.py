@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 import warnings
@@ -252,6 +251,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     debug = getattr(args, "debug", False)
+    _imports_done()
     try:
         with warnings.catch_warnings():
             warnings.showwarning = _show_warning  # one line each, without the source line
@@ -268,6 +268,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     except BrokenPipeError:
         return 0
+    except OSError as exc:  # a full disk, a folder that cannot be created: one line, what and where
+        if debug:
+            raise
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        print(f"nlinkbln: error: {exc.strerror or _one_line(exc)}{where}", file=sys.stderr)
+        return EXIT_ERROR
+
+
+def _imports_done() -> None:
+    """Import what a command loads lazily (yourdfpy, trimesh: its optional imports swallow a
+    Ctrl-C) while Ctrl-C still exits at once (nlinkbln/__init__), then let Ctrl-C interrupt runs."""
+    import signal
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import trimesh  # noqa: F401
+        import yourdfpy  # noqa: F401
+    from . import _import_interrupt
+
+    if _import_interrupt is not None and signal.getsignal(signal.SIGINT) is _import_interrupt:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _show_warning(message: Warning | str, category: type[Warning], *args: Any, **kwargs: Any) -> None:
@@ -367,7 +388,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if exp.notes:
             print(f"nlinkbln: {exp.notes}", file=sys.stderr)
         print(f"nlinkbln: {exp.describe()}", file=sys.stderr)
+    from ._io import begin_run, end_run
+
     t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)  # before the run: a folder that cannot be made fails now
+    begin_run(out, f"nlinkbln simulate: {exp.controller.name} on {robot.source}")  # until the files are whole
     bar = _bar(exp.duration, quiet)
     last = [0.0]
 
@@ -376,20 +401,22 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         last[0] = t
 
     try:
-        result = exp.run(progress=progress, robot=robot)
-    finally:
-        bar.close()
-    out.mkdir(parents=True, exist_ok=True)
-    path = result.save(out / "result.npz")
-    summary = result.summary()
-    summary["wall_seconds"] = time.perf_counter() - t0
-    _write_json(out / "summary.json", summary)
-    if not args.no_plots:
-        _save_plots(result, out)
-    if args.record:
-        from .recording import record
+        try:
+            result = exp.run(progress=progress, robot=robot)
+        finally:
+            bar.close()
+        path = result.save(out / "result.npz")
+        summary = result.summary()
+        summary["wall_seconds"] = time.perf_counter() - t0
+        _write_json(out / "summary.json", summary)
+        if not args.no_plots:
+            _save_plots(result, out)
+        if args.record:
+            from .recording import record
 
-        record(path, out / "motion.html", visual=args.visual)
+            record(path, out / "motion.html", visual=args.visual)
+    finally:
+        end_run(out)
     ratio = [e / b for e, b in zip(summary["max_abs_e1"], summary["bound"], strict=True)]
     worst = max(range(len(ratio)), key=ratio.__getitem__)
     print(
@@ -428,13 +455,14 @@ def _bar(total: float, disabled: bool) -> Any:
 
 
 def _write_json(path: Path, doc: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=2) + "\n")
-    os.replace(tmp, path)
+    from ._io import write_json
+
+    write_json(path, doc)
 
 
 def _save_plots(result: Any, out: Path) -> None:
     from . import plots
+    from ._io import save_figure
 
     label = [result.config.get("label", "run")]
     for name, fn in (
@@ -445,7 +473,7 @@ def _save_plots(result: Any, out: Path) -> None:
     ):
         if name == "weights" and not result.weight_names:
             continue
-        fn([result], label, title=f"{label[0]}: {name}").savefig(out / f"{name}.png", dpi=150)
+        save_figure(fn([result], label, title=f"{label[0]}: {name}"), out / f"{name}.png", dpi=150)
 
 
 # -------------------------------------------------------------------- reproduce

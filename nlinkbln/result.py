@@ -7,6 +7,7 @@ import hashlib
 import json
 import os
 import zipfile
+import zlib
 from dataclasses import dataclass, field, fields
 from importlib import metadata
 from pathlib import Path
@@ -268,7 +269,7 @@ class SimulationResult:
                     raise ResultFileError(f"{path} is an .npz file but not an nlinkbln result (no meta_json)")
                 meta = json.loads(str(z["meta_json"]))
                 arrays = {name: z[name] for name in _ARRAYS if name in z.files}
-        except (OSError, EOFError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile, json.JSONDecodeError, zlib.error) as exc:
             raise ResultFileError(f"{path} is not a readable nlinkbln result ({type(exc).__name__}: {exc})") from None
         if meta.get("format") != _FORMAT:
             raise ResultFileError(f"{path}: unknown result format {meta.get('format')!r}, expected {_FORMAT!r}")

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from ._checks import output_dir
+from ._io import save_figure, write_atomic, write_json
 from .exceptions import ConfigurationError, NlinkblnError
 
 __all__ = ["COLUMNS", "Sweep", "sweep"]
@@ -240,6 +241,8 @@ def _run_point(args: tuple[dict[str, Any], str]) -> dict[str, Any]:
             warnings.simplefilter("ignore")
             exp = Experiment.from_plain(point["experiment"])
             r = exp.run(robot=_robot(exp))
+        if r.status == "interrupted":  # Ctrl-C in the run: the point is not done, the sweep stops
+            raise KeyboardInterrupt
         lim = r.effort_limits()
         with np.errstate(divide="ignore", invalid="ignore"):
             over = np.where(np.isfinite(lim), np.abs(r.dtau).max(axis=0) / lim, 0.0)
@@ -271,10 +274,32 @@ def _run_point(args: tuple[dict[str, Any], str]) -> dict[str, Any]:
     return row
 
 
+def _forking_pool(ctx: Any, jobs: int) -> Any:
+    """A process pool whose workers ignore Ctrl-C; one pressed while they fork is kept and raised
+    once they are up (a worker interrupted in its start-up printed "Exception ignored" and the sweep
+    exited 0)."""
+    import signal
+
+    hit: list[bool] = []
+    old = signal.signal(signal.SIGINT, lambda *_: hit.append(True))
+    try:
+        pool = ctx.Pool(jobs, initializer=_ignore_sigint)
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if hit:
+        pool.terminate()
+        raise KeyboardInterrupt
+    return pool
+
+
+def _ignore_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _mark_done(done: Path, row: dict[str, Any]) -> None:
-    tmp = done.with_suffix(".tmp")
-    tmp.write_text(json.dumps({k: v for k, v in row.items() if k != "npz"}, default=str))
-    os.replace(tmp, done)
+    write_json(done, {k: v for k, v in row.items() if k != "npz"})
 
 
 def _store(folder: Path, row: dict[str, Any]) -> dict[str, Any]:
@@ -320,11 +345,7 @@ def sweep(
     folder = output_dir("out", out)
     points = spec.points()  # validated before anything runs
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "sweep.json").write_text(
-        json.dumps(
-            {"sweep": spec.to_plain(), "points": len(points), "versions": package_versions()}, indent=2, default=str
-        )
-    )
+    write_json(folder / "sweep.json", {"sweep": spec.to_plain(), "points": len(points), "versions": package_versions()})
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(points)))
     tasks = [(p, str(folder.resolve())) for p in points]
     rows: list[dict[str, Any]] = []
@@ -337,7 +358,7 @@ def sweep(
                 progress(rows[-1])
     else:
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-        with ctx.Pool(jobs) as pool:
+        with _forking_pool(ctx, jobs) as pool:  # Ctrl-C reaches the parent, which stops them
             for row in pool.imap(_run_point, tasks):
                 rows.append(row)
                 if progress:
@@ -395,20 +416,15 @@ def _on_dask(
 
 
 def _write_csv(path: Path, axes: Sequence[str], rows: list[dict[str, Any]]) -> None:
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow([*axes, *COLUMNS])
-        for r in rows:
-            vals = [r["values"].get(a) for a in axes]
-            w.writerow(
-                [
-                    *vals,
-                    *(
-                        ("" if r.get(c) is None else (f"{r[c]:.6g}" if isinstance(r[c], float) else r[c]))
-                        for c in COLUMNS
-                    ),
-                ]
-            )
+    write_atomic(path, lambda fh: _csv_rows(fh, axes, rows), text=True)
+
+
+def _csv_rows(fh: Any, axes: Sequence[str], rows: list[dict[str, Any]]) -> None:
+    w = csv.writer(fh)
+    w.writerow([*axes, *COLUMNS])
+    for r in rows:
+        cells = (("" if r.get(c) is None else (f"{r[c]:.6g}" if isinstance(r[c], float) else r[c])) for c in COLUMNS)
+        w.writerow([*(r["values"].get(a) for a in axes), *cells])
 
 
 def _figures(folder: Path, spec: Sweep, rows: list[dict[str, Any]]) -> None:
@@ -457,7 +473,7 @@ def _figures(folder: Path, spec: Sweep, rows: list[dict[str, Any]]) -> None:
     fig.colorbar(im, ax=ax, label="max |e1| / b (worst over seeds)")
     ax.set_title("where the bound holds (< 1) and fails")
     fig.tight_layout()
-    fig.savefig(folder / "heatmap.png", dpi=130)
+    save_figure(fig, folder / "heatmap.png", dpi=130)
     plt.close(fig)
 
 
@@ -479,7 +495,7 @@ def _status_map(folder: Path, rows: list[dict[str, Any]], plt: Any) -> None:
     ax.set_ylim(len(rows) - 0.5, -0.5)
     ax.set_title(f"{sum(r['status'] == 'completed' for r in rows)} of {len(rows)} points completed")
     fig.tight_layout()
-    fig.savefig(folder / "status.png", dpi=120)
+    save_figure(fig, folder / "status.png", dpi=120)
     plt.close(fig)
 
 
@@ -499,5 +515,5 @@ def _seed_boxes(folder: Path, spec: Sweep, rows: list[dict[str, Any]], plt: Any)
     ax.set_title(f"over {spec.seeds} noise seeds per point")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(folder / "seeds.png", dpi=120)
+    save_figure(fig, folder / "seeds.png", dpi=120)
     plt.close(fig)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -393,13 +394,15 @@ def inspect_urdf(path: str | Path, package_dirs: Sequence[str | Path] = ()) -> U
     xml_root = check_urdf(urdf)  # the XML, the joint kinds and the tree, before yourdfpy walks it
     logging.getLogger("yourdfpy").setLevel(logging.CRITICAL)  # it logs errors it recovers from
     try:
-        u = yourdfpy.URDF.load(
-            str(urdf),
-            build_scene_graph=False,
-            load_meshes=False,
-            load_collision_meshes=False,
-            build_collision_scene_graph=False,
-        )
+        with warnings.catch_warnings():  # trimesh and numpy warn about what the tree check already passed
+            warnings.simplefilter("ignore")
+            u = yourdfpy.URDF.load(
+                str(urdf),
+                build_scene_graph=False,
+                load_meshes=False,
+                load_collision_meshes=False,
+                build_collision_scene_graph=False,
+            )
     except Exception as exc:  # lxml and yourdfpy raise many kinds
         raise RobotModelError(
             f"{urdf}: not a readable URDF ({type(exc).__name__}: {' '.join(str(exc).split())})"

@@ -6,6 +6,7 @@ import multiprocessing as mp
 from collections.abc import Mapping
 from pathlib import Path
 
+from .._io import save_figure
 from ..exceptions import ConfigurationError
 from ..result import SimulationResult
 from .cases import KINDS, PaperCase
@@ -52,7 +53,7 @@ def _draw_figure(results: Mapping[str, SimulationResult], num: int, out: Path, f
         return None
     fig = draw([results[c.id] for c in present], [c.label for c in present], title=title)
     path = out / f"fig{num:02d}.{fmt}"
-    fig.savefig(path, dpi=dpi)
+    save_figure(fig, Path(path), dpi=dpi)
     return path
 
 

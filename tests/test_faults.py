@@ -1,0 +1,157 @@
+"""Faults (issue 21.10): Ctrl-C at any moment, a full disk, a killed run, stray and half-written
+files, a device node as --out, a corrupted result, NaN in JSON."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import nlinkbln as nb
+from nlinkbln.cli import main
+
+NLINKBLN = shutil.which("nlinkbln", path=str(Path(sys.executable).parent)) or "nlinkbln"
+
+
+def test_an_interrupted_point_is_not_done_and_stops_the_sweep(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With one worker a Ctrl-C exited 0, stored the point as done (status interrupted) and the re-run
+    reused it; now the point is not marked and the interrupt reaches the caller (exit 130)."""
+    from nlinkbln import sweep as sw
+
+    base = nb.Experiment.for_robot("paper-2dof").to_plain()
+    base["duration"] = 0.02
+    spec = sw.Sweep(base=base, grid={"controller.k1": [5.0, 6.0]})
+    real = nb.Experiment.run
+
+    def interrupted(self: nb.Experiment, **kw: object) -> nb.SimulationResult:
+        r = real(self, **kw)
+        r.status = "interrupted"
+        return r
+
+    monkeypatch.setattr(nb.Experiment, "run", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        sw.sweep(spec, tmp_path, jobs=1)
+    assert not list((tmp_path / "points").rglob("summary.json"))
+    monkeypatch.setattr(nb.Experiment, "run", real)
+    rows = sw.sweep(spec, tmp_path, jobs=1)
+    assert [r.get("reused", False) for r in rows] == [False, False] and {r["status"] for r in rows} == {"completed"}
+
+
+def test_a_full_disk_is_one_line_and_leaves_nothing_half_written(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """It gave a 37-line traceback from write_atomic."""
+    import nlinkbln._io as io
+
+    real = io.write_atomic
+
+    def full(path: Path, write: object, **kw: object) -> None:
+        def half(fh: object) -> None:
+            fh.write(b"x" * 10 if not kw.get("text") else "x" * 10)  # type: ignore[attr-defined]
+            raise OSError(28, "No space left on device", str(path))
+
+        real(path, half, **kw)
+
+    monkeypatch.setattr(io, "write_atomic", full)
+    monkeypatch.setattr(nb.result, "write_atomic", full)
+    out = tmp_path / "run"
+    code = main(["simulate", "--duration", "0.01", "--out", str(out), "--quiet", "--no-plots"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "No space left on device" in err
+    assert sorted(p.name for p in out.iterdir()) == []  # no temporary, no marker, no half file
+
+
+def test_an_out_folder_that_cannot_be_made_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["simulate", "--duration", "0.01", "--out", "/proc/nlinkbln-cannot/run", "--quiet", "--no-plots"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and err.startswith("nlinkbln: error:")
+
+
+def test_a_killed_run_leaves_its_folder_marked(tmp_path: Path) -> None:
+    """A run killed with SIGKILL left the previous run's files looking complete; the folder now says a
+    run is in progress (IN_PROGRESS, with its start time) until the run's files are whole, and the
+    next run clears the killed one's temporaries."""
+    out = tmp_path / "run"
+    assert main(["simulate", "--duration", "0.01", "--out", str(out), "--quiet", "--no-plots"]) == 0
+    assert (out / "result.npz").is_file() and not (out / "IN_PROGRESS").exists()
+    proc = subprocess.Popen([NLINKBLN, "simulate", "--duration", "20", "--out", str(out), "--no-plots", "--quiet"],
+                            stderr=subprocess.DEVNULL)  # fmt: skip
+    try:
+        for _ in range(600):
+            if (out / "IN_PROGRESS").exists():
+                break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    marker = (out / "IN_PROGRESS").read_text()
+    assert "nlinkbln simulate" in marker and "started" in marker
+    (out / "result.npz.abc.tmp").write_text("left by a kill")
+    assert main(["simulate", "--duration", "0.01", "--out", str(out), "--quiet", "--no-plots"]) == 0
+    assert not (out / "IN_PROGRESS").exists() and not list(out.glob("*.tmp"))
+
+
+def test_a_figure_is_written_whole_or_not_at_all(tmp_path: Path) -> None:
+    from nlinkbln._io import save_figure
+
+    class Broken:
+        def savefig(self, fh: object, **kw: object) -> None:
+            fh.write(b"\x89PNG half")  # type: ignore[attr-defined]
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        save_figure(Broken(), tmp_path / "error.png")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_record_refuses_a_device_node(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """record --out onto a device node replaced it with a regular file."""
+    r = nb.simulate(nb.Plant(nb.load_robot("paper-2dof")), nb.StateFeedback(), duration=0.01)
+    res = r.save(tmp_path / "r.npz")
+    fifo = tmp_path / "node"
+    os.mkfifo(fifo)
+    assert main(["record", str(res), "--out", str(fifo)]) == 2
+    assert "exists and is not a regular file" in capsys.readouterr().err
+    assert not fifo.is_file() and fifo.exists()
+
+
+def test_a_corrupted_result_is_one_clean_error(tmp_path: Path) -> None:
+    """One flipped byte inside a member gave zlib.error."""
+    r = nb.simulate(nb.Plant(nb.load_robot("paper-2dof")), nb.StateFeedback(), duration=0.01)
+    path = r.save(tmp_path / "r.npz")
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(nb.ResultFileError, match="is not a readable nlinkbln result"):
+        nb.SimulationResult.load(path)
+
+
+def test_json_never_holds_nan(tmp_path: Path) -> None:
+    from nlinkbln._io import write_json
+
+    write_json(tmp_path / "s.json", {"max_abs_tau": [float("nan"), 1.0], "x": float("inf")})
+    assert json.loads((tmp_path / "s.json").read_text()) == {"max_abs_tau": [None, 1.0], "x": None}
+
+
+@pytest.mark.parametrize("delay", [0.15, 0.6, 3.0])
+def test_ctrl_c_at_any_moment_exits_130_without_a_traceback(tmp_path: Path, delay: float) -> None:
+    """In the imports it printed a traceback; later trimesh swallowed it and the run completed (exit 0)."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen([NLINKBLN, "simulate", "--duration", "20", "--out", str(out), "--no-plots"],
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-500:]
+    assert "Traceback" not in err and "interrupted" in err
+    if (out / "result.npz").exists():
+        assert nb.SimulationResult.load(out / "result.npz").status == "interrupted"
+    assert not np.any([p.suffix == ".tmp" for p in out.glob("*")]) if out.exists() else True
