@@ -332,15 +332,18 @@ def check_tree(root: ET.Element, urdf: Path) -> None:
                 if origin is not None:
                     _floats(origin.get("xyz"), 3, f"{tag} origin xyz", where, bound=MAX_LENGTH)
                     _floats(origin.get("rpy"), 3, f"{tag} origin rpy", where, bound=MAX_LENGTH)
-                _check_geometry(el, tag, where)
+                if tag == "visual":  # collisions are not read (nothing here collides)
+                    _check_geometry(el, tag, where)
 
 
 def _check_geometry(el: ET.Element, tag: str, where: str) -> None:
-    """A visual or collision needs one <geometry> holding one known shape with its attributes."""
+    """A visual needs one <geometry> holding one known shape with its attributes (other tags in it
+    are ignored, as urdfdom ignores them)."""
     geom = el.find("geometry")
-    shapes = [] if geom is None else list(geom)
-    if len(shapes) != 1 or shapes[0].tag not in _SHAPES:
-        found = ", ".join(f"<{c.tag}>" for c in shapes) or "nothing"
+    children = [] if geom is None else list(geom)
+    shapes = [c for c in children if c.tag in _SHAPES]
+    if len(shapes) != 1:
+        found = ", ".join(f"<{c.tag}>" for c in children) or "nothing"
         raise RobotModelError(
             f"{where}: its <{tag}> needs a <geometry> with one of {', '.join(f'<{k}>' for k in _SHAPES)}; found {found}"
         )
@@ -352,7 +355,9 @@ def _check_geometry(el: ET.Element, tag: str, where: str) -> None:
     if shape.tag == "mesh":
         if not shape.get("filename"):
             raise RobotModelError(f"{where}: a <mesh> of its {tag} has no filename")
-        _floats(shape.get("scale"), 3, f"{tag} mesh scale", where, bound=MAX_LENGTH)
+        scale = shape.get("scale")
+        if scale is not None:  # urdfdom reads the first three; they must be numbers
+            _floats(" ".join(scale.split()[:3]), 3, f"{tag} mesh scale", where, bound=MAX_LENGTH)
 
 
 def resolve_mesh(filename: str, urdf_dir: Path, package_dirs: Sequence[str | Path] = ()) -> Path | None:
