@@ -49,6 +49,18 @@ DP_E = (
 )  # fmt: skip
 
 # status flags returned by the kernels
+#: Hairer's dense output of DOPRI5 (Shampine's continuous extension, 4th order): the weights of
+#: stages 1, 3, 4, 5, 6, 7 (our k[0], k[2..6]) in its fifth coefficient.
+DP_DENSE = (
+    -12715105075.0 / 11282082432.0,
+    0.0,
+    87487479700.0 / 32700410799.0,
+    -10690763975.0 / 1880347072.0,
+    701980252875.0 / 199316789632.0,
+    -1453857185.0 / 822651844.0,
+    69997945.0 / 29380423.0,
+)
+
 OK, OUTSIDE_BARRIER, NONFINITE = 0, 1, 2
 #: |q| or |q'| beyond these counts as divergence (before floating-point overflow).
 DIVERGENCE_Q = 1e4

@@ -27,6 +27,7 @@ from .trajectory import REF_EXTERNAL, Reference
 __all__ = ["Loop", "Recorder", "bind_law", "entry_point"]
 
 DIVERGENCE_Q = K.DIVERGENCE_Q
+_E1 = K.OUTPUTS.index("e1")
 
 
 class Recorder:
@@ -240,8 +241,13 @@ class Loop:
         i = int(self.controller.state_joints(n)[j - 2 * n])
         return f"the controller state of joint {names[i]!r}"
 
-    def _violated_unconstrained(self) -> bool:
-        return self.stop_unconstrained and bool(np.any(np.abs(self.aux_e1) >= self.bound))
+    def _violated_unconstrained(self, rec: Recorder) -> bool:
+        """The last recorded sample is at or past the bound (and the run stops there)."""
+        return self.stop_unconstrained and bool(np.any(np.abs(self._last_e1(rec)) >= self.bound))
+
+    @staticmethod
+    def _last_e1(rec: Recorder) -> np.ndarray:
+        return rec.out[rec.k - 1, _E1]
 
     # ------------------------------------------------------------------- RK4
     def run_rk4(self, nsteps: int, record_every: int, rec: Recorder) -> tuple[str, float, str]:
@@ -276,7 +282,7 @@ class Loop:
                 if recorded:
                     rec.add(t, work, finite_only=bool(flag & NONF))
                     self.accepted = j
-                    if self._violated_unconstrained():
+                    if self._violated_unconstrained(rec):
                         flag |= OUT
                         break
                 if flag & fatal or j == nsteps:
@@ -337,6 +343,31 @@ class Loop:
             progress(min(t, duration), duration)
         return status, t, message
 
+    def _dense(self, h: float) -> tuple[np.ndarray, ...]:
+        """Hairer's continuous extension of the step just taken (before it is accepted): the five
+        coefficients with y(t + theta h) = r1 + theta (r2 + (1 - theta) (r3 + theta (r4 + (1 - theta) r5)))."""
+        work = self.work
+        k = work.k
+        y0, y1 = work.y0.copy(), work.ys.copy()
+        dy = y1 - y0
+        b = h * k[0] - dy
+        return y0, dy, b, dy - h * k[6] - b, h * (self._dense_w @ k)
+
+    def _record_between(self, t_rec: float, t: float, h: float, coeffs: tuple[np.ndarray, ...], rec: Recorder) -> int:
+        """Record the interpolated state at t_rec in (t, t + h): the law evaluated there (stage 0 on
+        the interpolant, the workspace's accepted state, first slope and record restored after)."""
+        work = self.work
+        r1, r2, r3, r4, r5 = coeffs
+        th = (t_rec - t) / h
+        y0, k0, keep = work.y0, work.k[0].copy(), (work.y0.copy(), work.rec.copy())
+        y0[:] = r1 + th * (r2 + (1.0 - th) * (r3 + th * (r4 + (1.0 - th) * r5)))
+        flag, _ = self.stage(0, t_rec, 0.0, self._zero_ddq)
+        rec.add(t_rec, work, finite_only=True)
+        y0[:] = keep[0]
+        work.k[0] = k0
+        work.rec[:] = keep[1]
+        return flag
+
     def _interrupted(self, t: float, rec: Recorder) -> tuple[str, float, str]:
         rec.add_final(t, self.work)
         return "interrupted", t, f"interrupted by the user at t = {t:.6g} s"
@@ -345,8 +376,12 @@ class Loop:
     def run_adaptive(
         self, record_dt: float, hmax: float, rtol: float, atol: float, hmin: float, max_steps: int, rec: Recorder
     ) -> tuple[str, float, str]:
-        """Dormand-Prince 5(4) with rejection at the barrier and steps landing on the record times."""
+        """Dormand-Prince 5(4) with rejection at the barrier; the records between steps come from
+        Hairer's continuous extension (dense output), so the record interval does not cut the steps;
+        steps land on the noise's hold boundaries and on the duration."""
         work, wrec, stage = self.work, self.work.record, self.stage
+        self._dense_w = np.array(K.DP_DENSE)
+        self._zero_ddq = np.zeros(self.n)
         progress, duration = self.progress, self.duration
         OUT, NONF = K.OUTSIDE_BARRIER, K.NONFINITE
         bad_flags = NONF | (OUT if self.controller.constrained else 0)
@@ -378,7 +413,7 @@ class Loop:
                             "raise rtol/atol or look at that joint's gains, limits and inertia"
                         ),
                     )
-                t_break = min(t_rec, duration)
+                t_break = duration
                 if noise:
                     t_break = min(t_break, (math.floor(t / noise + 1e-9) + 1) * noise)
                 h = h_nat = min(h, hmax)
@@ -426,8 +461,10 @@ class Loop:
                     continue
                 err, comp = error(h, wrec, ddq, rtol, atol)
                 if err <= 1.0:
+                    t_new = t_break if landing else t + h
+                    coeffs = self._dense(h) if t_rec < t_new * (1 - 1e-12) else None
                     flag = accept(wrec)
-                    t = t_break if landing else t + h
+                    t_old, t = t, t_new
                     ddq0 = ddq
                     self.accepted += 1
                     if flag & NONF:
@@ -444,16 +481,21 @@ class Loop:
                         # a new noise sample starts here: stage 0 again (first-same-as-last would
                         # carry the last sample's slope into the new interval)
                         _, ddq0 = stage(0, t, h, ddq0)
-                    if landing and t_break == t_rec:
-                        rec.add(t, work)
+                    while t_rec <= t * (1 + 1e-12) and t_rec <= duration * (1 + 1e-12):
+                        if abs(t_rec - t) <= 1e-12 * max(1.0, t):  # on the step: its own state
+                            rec.add(t, work)
+                            f_rec = 0
+                        else:  # between steps: the continuous extension
+                            f_rec = self._record_between(t_rec, t_old, t - t_old, coeffs, rec)  # type: ignore[arg-type]
                         k_rec += 1
                         t_rec = k_rec * record_dt
-                        if self._violated_unconstrained():
-                            joint, ratio = self._worst_joint(self.aux_e1)
+                        if (f_rec & OUT and self.controller.constrained) or self._violated_unconstrained(rec):
+                            t_hit = rec.t[rec.k - 1]
+                            joint, ratio = self._worst_joint(self._last_e1(rec))
                             return (
                                 "constraint_violated",
-                                t,
-                                (f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s"),
+                                t_hit,
+                                (f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t_hit:.6g} s"),
                             )
                     # Hairer's DOPRI5 PI controller: growth in [0.2, 10], none right after a rejection
                     q = max(0.1, min(5.0, err**0.17 / err_old**0.04 / 0.9))

@@ -247,9 +247,11 @@ def simulate(
 
     * ``"adaptive"`` (default): Dormand-Prince 5(4) with its embedded error estimate in the
       max norm, err = max_j |y5_j - y4_j| / (atol + rtol max(|y0_j|, |y5_j|)), and Hairer's
-      PI step-size controller (DOPRI5: safety 0.9, beta 0.04, growth per step in [0.2, 10]). Steps
-      land exactly on the record times and on the hold boundaries of the disturbance noise,
-      and never exceed 0.9 times the method's stability limit on the observer's fastest pole.
+      PI step-size controller (DOPRI5: safety 0.9, beta 0.04, growth per step in [0.2, 10]).
+      Records between steps come from Hairer's continuous extension (dense output, 4th order),
+      so the record interval does not shorten the steps; steps land on the hold boundaries of
+      the disturbance noise and on the duration, and never exceed 0.9 times the method's
+      stability limit on the observer's fastest pole.
       ``dt`` is the first step tried.
     * ``"rk4"``: classic RK4 with the fixed step ``dt``.
 
@@ -375,13 +377,15 @@ def simulate(
 def max_step(plant: Plant, controller: Controller, reference: Reference, record_dt: float) -> float:
     """The adaptive integrator's largest step [s].
 
-    The smallest of: the record interval; the hold time of the disturbance noise (when there
-    is noise: it is piecewise constant, and steps land on its boundaries); a tenth of the
-    reference's shortest period; and 0.9 times Dormand-Prince's stability limit (3.3 on the
-    negative real axis) over the controller's fastest internal mode (the observer's fastest
-    pole), so that the error controller does not hunt at the edge of stability.
+    The smallest of: the hold time of the disturbance noise (when there is noise: it is
+    piecewise constant, and steps land on its boundaries); a tenth of the reference's shortest
+    period; and 0.9 times Dormand-Prince's stability limit (3.3 on the negative real axis) over
+    the controller's fastest internal mode (the observer's fastest pole), so that the error
+    controller does not hunt at the edge of stability. The record interval does not limit it:
+    records between steps come from the continuous extension (``record_dt`` is kept for the
+    callers' signature).
     """
-    h = record_dt
+    h = math.inf
     dist = plant.disturbance
     if dist.noise_std > 0:
         h = min(h, dist.noise_dt)

@@ -82,7 +82,7 @@ def test_a_killed_run_leaves_its_folder_marked(tmp_path: Path) -> None:
     out = tmp_path / "run"
     assert main(["simulate", "--duration", "0.01", "--out", str(out), "--quiet", "--no-plots"]) == 0
     assert (out / "result.npz").is_file() and not (out / "IN_PROGRESS").exists()
-    proc = subprocess.Popen([NLINKBLN, "simulate", "--duration", "20", "--out", str(out), "--no-plots", "--quiet"],
+    proc = subprocess.Popen([NLINKBLN, "simulate", "--duration", "200", "--out", str(out), "--no-plots", "--quiet"],
                             stderr=subprocess.DEVNULL)  # fmt: skip
     try:
         for _ in range(600):
@@ -145,7 +145,7 @@ def test_json_never_holds_nan(tmp_path: Path) -> None:
 def test_ctrl_c_at_any_moment_exits_130_without_a_traceback(tmp_path: Path, delay: float) -> None:
     """In the imports it printed a traceback; later trimesh swallowed it and the run completed (exit 0)."""
     out = tmp_path / "run"
-    proc = subprocess.Popen([NLINKBLN, "simulate", "--duration", "20", "--out", str(out), "--no-plots"],
+    proc = subprocess.Popen([NLINKBLN, "simulate", "--duration", "200", "--out", str(out), "--no-plots"],
                             stderr=subprocess.PIPE, text=True)  # fmt: skip
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)

@@ -144,7 +144,7 @@ def test_model_error_perturbs_the_plant_not_the_controller(paper_robot: nb.Robot
     run = {"duration": 1.0, "dq0": nb.Sinusoid.paper()(0.0, 2)[1]}
     a = nb.simulate(nb.Plant(paper_robot, **calm), nb.ModelBased(), **run)
     b = nb.simulate(nb.Plant(paper_robot, model_error=0.3, model_error_seed=4, **calm), nb.ModelBased(), **run)
-    assert np.abs(a.e1).max() < 1e-9 and np.abs(b.e1).max() > 1e-6
+    assert np.abs(a.e1).max() < 10 * nb.simulate.__kwdefaults__["atol"] and np.abs(b.e1).max() > 1e-5
     # evaluate() integrates the true plant: the same torque gives another q''
     qd = nb.Sinusoid.paper()(0.2, 2)[0]
     args = dict(t=0.2, q=qd + [0.001, 0.0], dq=[0.0, 0.0])

@@ -334,7 +334,8 @@ def test_max_step_follows_noise_reference_and_observer(plant: nb.Plant) -> None:
     from nlinkbln.simulate import max_step
 
     of = nb.OutputFeedback()
-    assert max_step(plant, nb.StateFeedback(), nb.Sinusoid.paper(), 1e-3) == 1e-3
+    # the record interval does not limit the step (dense output): a tenth of the reference's period
+    assert max_step(plant, nb.StateFeedback(), nb.Sinusoid.paper(), 1e-3) == pytest.approx(0.1 * 2 * np.pi / 0.5)
     h = max_step(plant, of, nb.Sinusoid.paper(), 1e-3)
     assert h == pytest.approx(0.9 * 3.3 / np.abs(of.observer.poles()).max()) and h < 4e-4
     noisy = nb.Plant(plant.robot, disturbance=nb.Disturbance(noise_std=0.1, noise_dt=2e-4))
