@@ -21,6 +21,8 @@ BENCH_CASES: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("ur5", (), "state-feedback"),
     ("panda", PANDA_FINGERS, "state-feedback"),
 )
+#: Serial chains (``nlinkbln.chain.serial_chain_urdf``) timed too: their joint counts.
+CHAIN_LENGTHS = (14, 28)
 
 
 def run_bench(
@@ -29,47 +31,84 @@ def run_bench(
     steps: int = 20000,
     dt: float = 1e-4,
     cases: tuple[tuple[str, tuple[str, ...], str], ...] = BENCH_CASES,
+    chains: bool = True,
 ) -> list[dict[str, Any]]:
     """Time each case: ``steps`` RK4 steps, ``repeats`` times, after one warm-up run.
 
+    The cases, then state and output feedback on the serial chains of :data:`CHAIN_LENGTHS`
+    joints (``chains=True``).
+
     Returns:
         One dict per case: ``robot``, ``controller``, ``n``, ``us_per_step`` (median),
-        ``us_per_step_min``, ``realtime_factor`` (simulated / wall seconds at the median).
+        ``us_per_step_min``, ``realtime_factor`` (simulated / wall seconds at the median),
+        ``us_per_aba`` (one Pinocchio ABA call of the same robot, median, in the same run) and
+        ``aba_calls`` (us_per_step / us_per_aba).
     """
-    from .experiment import Experiment
-    from .simulate import simulate
+    import tempfile
+    from pathlib import Path
 
+    from .chain import serial_chain_urdf
+    from .experiment import Experiment
+    from .simulate import RK4_STABILITY, simulate
+
+    folder = Path(tempfile.mkdtemp(prefix="nlinkbln-bench-"))
+    chain_cases = []
+    for k in CHAIN_LENGTHS if chains else ():
+        path = folder / f"chain{k}.urdf"
+        path.write_text(serial_chain_urdf(k))
+        chain_cases += [(str(path), (), "state-feedback"), (str(path), (), "output-feedback")]
     rows = []
-    for spec, locked, kind in cases:
+    for spec, locked, kind in (*cases, *chain_cases):
         exp = Experiment.for_robot(spec, locked_joints=locked, controller=kind)
         robot = exp.load_robot()
         plant, ctrl, ref = exp.build(robot)
-        simulate(plant, ctrl, ref, duration=200 * dt, integrator="rk4", dt=dt)  # warm-up (compiled kernels load)
+        rate, _ = ctrl.fastest_mode()  # an observer too stiff for dt (the chains' output feedback): its limit
+        h = min(dt, 0.9 * RK4_STABILITY / rate) if rate > 0 else dt
+        simulate(plant, ctrl, ref, duration=200 * h, integrator="rk4", dt=h)  # warm-up (compiled kernels load)
         times = []
         for _ in range(repeats):
             r = simulate(
                 plant,
                 ctrl,
                 ref,
-                duration=steps * dt,
+                duration=steps * h,
                 integrator="rk4",
-                dt=dt,
-                record_every=max(1, int(round(1e-3 / dt))),
+                dt=h,
+                record_every=max(1, int(round(1e-3 / h))),
             )
             times.append(1e6 * r.wall_seconds / max(r.steps, 1))
         med = statistics.median(times)
+        aba = _us_per_aba(plant.true_robot, repeats)
         rows.append(
             {
-                "robot": spec,
+                "robot": Path(spec).stem if spec.endswith(".urdf") else spec,
                 "controller": kind,
                 "n": robot.n,
                 "us_per_step": round(med, 3),
                 "us_per_step_min": round(min(times), 3),
-                "realtime_factor": round(dt / (med * 1e-6), 2),
+                "realtime_factor": round(h / (med * 1e-6), 2),
+                "dt": h,
+                "us_per_aba": round(aba, 3),
+                "aba_calls": round(med / aba, 2),
                 "status": r.status,
             }
         )
     return rows
+
+
+def _us_per_aba(robot: Any, repeats: int, calls: int = 5000) -> float:
+    """Median us of one forward-dynamics call (ABA, or CRBA + RNEA with mimic joints) of ``robot``."""
+    import numpy as np
+
+    m, d, n = robot.model, robot.data, robot.n
+    qp, v, u = robot.to_pinocchio(np.zeros(n)), np.zeros(m.nv), np.ones(m.nv)
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            robot.aba(m, d, qp, v, u)
+        out.append(1e6 * (time.perf_counter() - t0) / calls)
+    return statistics.median(out)
 
 
 #: RK4 steps and adaptive tolerances tried, coarsest first, to meet the accuracy target.

@@ -542,13 +542,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.what in ("steps", "all"):
         out["rk4_steps"] = rows = run_bench(repeats=args.repeats, steps=args.steps)
         if not args.json:
-            print(f"{'robot':<12}{'controller':<18}{'n':>3}{'us/step':>10}{'realtime x':>12}")
+            print(f"{'robot':<12}{'controller':<18}{'n':>3}{'us/step':>10}{'ABA calls':>11}{'realtime x':>12}")
             for r in rows:
                 print(
                     f"{r['robot']:<12}{r['controller']:<18}{r['n']:>3}{r['us_per_step']:>10.2f}"
-                    f"{r['realtime_factor']:>12.1f}"
+                    f"{r['aba_calls']:>11.1f}{r['realtime_factor']:>12.1f}"
                 )
-            print(f"(median of {args.repeats} repeats of {args.steps} RK4 steps, dt = 1e-4 s)\n")
+            print(
+                f"(median of {args.repeats} repeats of {args.steps} RK4 steps, dt = 1e-4 s, or the observer's RK4 limit "
+                "where it is stiffer; ABA calls: us per step over us per Pinocchio ABA call of the same robot, in the "
+                "same run)\n"
+            )
     if args.what in ("integrators", "all"):
         from .bench import run_integrator_bench
 
