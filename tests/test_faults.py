@@ -155,3 +155,41 @@ def test_ctrl_c_at_any_moment_exits_130_without_a_traceback(tmp_path: Path, dela
     if (out / "result.npz").exists():
         assert nb.SimulationResult.load(out / "result.npz").status == "interrupted"
     assert not np.any([p.suffix == ".tmp" for p in out.glob("*")]) if out.exists() else True
+
+
+def test_an_infinite_origin_is_one_line_without_warnings(tmp_path: Path) -> None:
+    """NumPy RuntimeWarnings from trimesh added 4 lines to a one-line error."""
+    from nlinkbln.chain import serial_chain_urdf
+
+    p = tmp_path / "inf.urdf"
+    p.write_text(serial_chain_urdf(2).replace('<origin xyz="0 0 0', '<origin xyz="inf 0 0', 1))
+    proc = subprocess.run([NLINKBLN, "info", str(p)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "must be 3 finite numbers" in proc.stderr
+
+
+def test_a_short_run_says_why_its_rms_is_null_and_prints_its_worst_joint(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    assert main(["simulate", "--robot", "ur5", "--duration", "0.05", "--out", str(out), "--no-plots"]) == 0
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]
+    assert "worst joint '" in last and " b); wrote " in last and last.count("|e1|") == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["rms_e1"] == [None] * 6 and "before t = 5 s" in summary["rms_e1_note"]
+
+
+def test_the_skeleton_stands_out_on_meshcat_blue() -> None:
+    import tempfile as tf
+
+    from nlinkbln.chain import serial_chain_urdf
+    from nlinkbln.robot import SKELETON_COLOURS
+
+    with tf.TemporaryDirectory() as d:
+        p = Path(d) / "c.urdf"
+        p.write_text(serial_chain_urdf(3))
+        geom = nb.load_robot(p).skeleton_model()
+    colours = {tuple(np.round(o.meshColor[:3], 2)) for o in geom.geometryObjects}
+    assert colours <= {tuple(c[:3]) for c in SKELETON_COLOURS} and len(colours) == 2
+    for c in colours:  # neither is the old pale blue-grey, close to meshcat's background
+        assert not (c[2] > c[0] and c[2] > 0.6)
