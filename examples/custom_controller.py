@@ -92,6 +92,13 @@ class BarrierPD(nb.Controller):
     kernels: ClassVar[tuple[Any, ...]] = (barrier_pd_prepare, barrier_pd_finish)
     label: ClassVar[str] = "barrier-pd"
 
+    @classmethod
+    def design_for(cls, experiment: Any) -> BarrierPD:
+        """Gains for any robot, so that ``--robot ur5 --controller custom_controller:BarrierPD`` runs
+        scaled to ur5: the package's PD design for the robot plus its model-based barrier."""
+        pd, mb = experiment.design("pd"), experiment.design("model-based")
+        return cls(kp=pd.kp, kd=pd.kd, barrier=mb.barrier)
+
     def law(self, plant: Any) -> BarrierPDLaw:
         """The kernels' record."""
         from nlinkbln._checks import gain_matrix

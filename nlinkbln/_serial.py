@@ -12,6 +12,43 @@ from .exceptions import ConfigurationError
 _REGISTRY: dict[str, type] = {}
 
 
+def import_class(spec: str, *, what: str = "type") -> Any:
+    """The object an import path ``module:Name`` (or ``module:Outer.Name``) names; the working
+    folder is searched first, as ``python -m`` does.
+
+    Raises:
+        ConfigurationError: The path is malformed, its module cannot be imported, or has no such name.
+    """
+    import importlib
+    import os
+    import sys
+
+    module, _, qual = spec.partition(":")
+    if not module or not qual:
+        raise ConfigurationError(f"{what} {spec!r}: an import path is module:Class")
+    if os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())
+    try:
+        obj: Any = importlib.import_module(module)
+    except Exception as exc:  # anything the user's module raises while importing
+        raise ConfigurationError(
+            f"{what} {spec!r}: cannot import module {module!r} ({type(exc).__name__}: {' '.join(str(exc).split())[:120]})"
+        ) from None
+    for part in qual.split("."):
+        if not hasattr(obj, part):
+            raise ConfigurationError(f"{what} {spec!r}: module {module!r} has no {qual!r}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def type_name(cls: type) -> str:
+    """The ``type`` a plain dict names ``cls`` by: its class name for nlinkbln's classes, the
+    import path ``module:Class`` for a class defined elsewhere (so that a file reads back)."""
+    if _REGISTRY.get(cls.__name__) is cls:
+        return cls.__name__
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
 def register(cls: type) -> type:
     """Class decorator: make a frozen config dataclass serializable by its class name."""
     _REGISTRY[cls.__name__] = cls
@@ -21,7 +58,7 @@ def register(cls: type) -> type:
 def to_plain(obj: Any) -> Any:
     """A JSON/TOML-friendly copy: dataclasses -> {"type": name, fields...}, arrays -> lists."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        out: dict[str, Any] = {"type": type(obj).__name__}
+        out: dict[str, Any] = {"type": type_name(type(obj))}
         for f in dataclasses.fields(obj):
             if f.metadata.get("serialize", True):
                 out[f.name] = to_plain(getattr(obj, f.name))
@@ -53,8 +90,14 @@ def from_plain(d: Any, *, where: str = "config") -> Any:
         if not isinstance(name, str):
             raise ConfigurationError(f"{where}.type: expected a type name (a string), got {name!r}")
         cls = _REGISTRY.get(name)
+        if cls is None and ":" in name:  # a class outside the package, by import path
+            cls = import_class(name, what=f"{where}.type")
+            if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
+                raise ConfigurationError(f"{where}.type: {name!r} is not a dataclass of settings")
         if cls is None:
-            raise ConfigurationError(f"{where}: unknown type {name!r}; known: {', '.join(sorted(_REGISTRY))}")
+            raise ConfigurationError(
+                f"{where}: unknown type {name!r}; known: {', '.join(sorted(_REGISTRY))}, or module:Class for one of yours"
+            )
         fields = {f.name: f for f in dataclasses.fields(cls)}
         names = set(fields)
         kwargs = {}

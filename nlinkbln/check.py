@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .controllers import CONTROLLERS
+from .controllers import resolve_controller
 from .exceptions import ConfigurationError, NlinkblnError
 
 __all__ = ["ARMS", "CheckRow", "check", "format_table"]
@@ -147,7 +147,7 @@ def _work(args: tuple[str, str, float, dict[str, Any]]) -> CheckRow:
 def check(
     robots: Sequence[str] = ARMS,
     *,
-    controllers: Sequence[str] = tuple(CONTROLLERS),
+    controllers: Sequence[str] = ("model-based", "state-feedback", "output-feedback", "pd"),
     duration: float = 3.0,
     jobs: int | None = None,
     progress: Callable[[CheckRow], None] | None = None,
@@ -170,9 +170,8 @@ def check(
     """
     if not (isinstance(duration, (int, float)) and np.isfinite(duration) and duration > 0):
         raise ConfigurationError(f"duration must be a number > 0, got {duration!r}")
-    unknown = [c for c in controllers if c not in CONTROLLERS]
-    if unknown:
-        raise ConfigurationError(f"unknown controller {unknown[0]!r}; expected one of {', '.join(CONTROLLERS)}")
+    for c in controllers:  # a name of the registry or module:Class, refused in one line before anything runs
+        resolve_controller(c)
     kw = {"lock": tuple(lock), "unlock": tuple(unlock), "config": config}
     tasks = [(r, c, float(duration), kw) for r in robots for c in controllers]
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
@@ -196,8 +195,9 @@ def check(
 def format_table(rows: Sequence[CheckRow]) -> str:
     """The table ``nlinkbln check`` prints, with a pass count at the end."""
     w = max([len("robot"), *(len(r.robot) for r in rows)]) + 2
+    wc = max([15, *(len(r.controller) for r in rows)]) + 2
     lines = [
-        f"{'robot':<{w}}{'controller':<17}{'n':>3}  {'status':<20}{'|e1|/b':>8}{'|tau|/lim':>10}{'sat':>7}{'wall s':>8}  pass"
+        f"{'robot':<{w}}{'controller':<{wc}}{'n':>3}  {'status':<20}{'|e1|/b':>8}{'|tau|/lim':>10}{'sat':>7}{'wall s':>8}  pass"
     ]
     for r in rows:
         e1, lim, sat = (
@@ -205,7 +205,7 @@ def format_table(rows: Sequence[CheckRow]) -> str:
             for v, d in ((r.max_e1_over_b, 3), (r.max_dtau_over_limit, 2), (r.saturated_fraction, 2))
         )
         lines.append(
-            f"{r.robot:<{w}}{r.controller:<17}{r.n:>3}  {r.status:<20}{e1:>8}{lim:>10}{sat:>7}"
+            f"{r.robot:<{w}}{r.controller:<{wc}}{r.n:>3}  {r.status:<20}{e1:>8}{lim:>10}{sat:>7}"
             f"{r.wall_seconds:>8.1f}  {'yes' if r.passed else 'NO'}"
         )
     failed = [r for r in rows if not r.passed]

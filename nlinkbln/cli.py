@@ -57,6 +57,10 @@ re-running skips the points already done (same configuration and code)""",
 }
 
 
+#: What --controller takes (the registry's names, read when the parser is built).
+_KINDS_HELP = "model-based, state-feedback, output-feedback, pd, or module:Class for a controller of yours"
+
+
 def _per_joint_list(text: str) -> Any:
     """'5' -> 5.0, '1,2,3' -> [1.0, 2.0, 3.0] (a single value means every joint)."""
     try:
@@ -104,8 +108,8 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--robot", help="built-in name, example-robot-data name or URDF path (default: paper-2dof)")
     s.add_argument(
         "--controller",
-        choices=["model-based", "state-feedback", "output-feedback", "pd"],
-        help="controller (default: state-feedback)",
+        metavar="KIND",
+        help=f"controller (default: state-feedback): {_KINDS_HELP}",
     )
     s.add_argument(
         "--barrier",
@@ -182,8 +186,8 @@ def _parser() -> argparse.ArgumentParser:
     ck.add_argument("--all", action="store_true", help="every fixed-base example-robot-data arm and paper-2dof")
     ck.add_argument("--duration", type=float, default=3.0, metavar="T", help="seconds per run (default 3)")
     ck.add_argument(
-        "--controller", action="append", choices=["model-based", "state-feedback", "output-feedback", "pd"],
-        help="only these controllers (repeatable; default all four)",
+        "--controller", action="append", metavar="KIND",
+        help=f"only these controllers (repeatable; default the four built-in ones): {_KINDS_HELP}",
     )  # fmt: skip
     ck.add_argument("--jobs", type=int, metavar="N", help="parallel processes (default: all cores)")
     ck.add_argument("--json", action="store_true", help="print the rows as JSON (null where a joint has no limit)")
@@ -197,9 +201,7 @@ def _parser() -> argparse.ArgumentParser:
     sw = add("sweep", "run an experiment over a grid of settings (and noise seeds) in local processes")
     sw.add_argument("sweep_file", nargs="?", type=Path, metavar="SWEEP.toml", help="a sweep file (see the examples)")
     sw.add_argument("--robot", help="base robot (default: paper-2dof)")
-    sw.add_argument(
-        "--controller", choices=["model-based", "state-feedback", "output-feedback", "pd"], help="base controller"
-    )
+    sw.add_argument("--controller", metavar="KIND", help=f"base controller: {_KINDS_HELP}")
     sw.add_argument("--config", type=Path, metavar="FILE", help="base experiment TOML")
     sw.add_argument("--duration", type=float, metavar="T", help="seconds per point")
     sw.add_argument(
@@ -624,9 +626,9 @@ def cmd_check(args: argparse.Namespace) -> int:
         )
     if args.jobs is not None and args.jobs < 1:
         raise ConfigurationError(f"--jobs must be >= 1, got {args.jobs} (see 'nlinkbln check --help')")
-    controllers = (
-        tuple(args.controller) if args.controller else ("model-based", "state-feedback", "output-feedback", "pd")
-    )
+    from .experiment import BUILTIN_KINDS
+
+    controllers = tuple(args.controller) if args.controller else BUILTIN_KINDS
     bar = None
     if sys.stderr.isatty() and not args.json:
         from tqdm import tqdm

@@ -19,8 +19,8 @@ import numpy as np
 from ._checks import check_seed, positive_scalar
 from ._serial import from_plain, to_plain
 from .barriers import LogBarrier, Quadratic
-from .controllers import CONTROLLERS, ModelBased, OutputFeedback, PDGravity, StateFeedback
-from .controllers.base import Controller
+from .controllers import ModelBased, OutputFeedback, PDGravity, StateFeedback, resolve_controller
+from .controllers.base import Controller, controller_name
 from .deadzone import Deadzone, LinearDeadzone, NoDeadzone, NonlinearDeadzone
 from .disturbance import Disturbance
 from .exceptions import ConfigurationError
@@ -165,8 +165,16 @@ class Experiment:
         :func:`~nlinkbln.robot.load_robot` (by default example-robot-data arms lock their
         gripper and finger joints).
         """
-        if controller not in CONTROLLERS:
-            raise ConfigurationError(f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}")
+        name, kind_cls = resolve_controller(controller)
+        if name not in BUILTIN_KINDS:  # a class of the user's: the robot's defaults, then its own design
+            base = cls.for_robot(
+                spec,
+                locked_joints=locked_joints,
+                also_locked=also_locked,
+                unlocked=unlocked,
+                controller="state-feedback",
+            )
+            return dataclasses.replace(base, controller=kind_cls.design_for(base))
         if spec == "paper-2dof" and not locked_joints and not also_locked:
             from .paper import INTEGRATOR
 
@@ -186,11 +194,12 @@ class Experiment:
         Computed from the fields each time, so it matches a configuration edited in TOML.
         """
         c = self.controller
-        gains = (
-            f"kp = {_short(c.kp)}, kd = {_short(c.kd)}"
-            if isinstance(c, PDGravity)
-            else f"k1 = {_short(c.k1)}, K2 = {_short(c.K2)}"  # type: ignore[attr-defined]
-        )
+        if hasattr(c, "k1") and hasattr(c, "K2"):
+            gains = f"k1 = {_short(c.k1)}, K2 = {_short(c.K2)}"  # type: ignore[attr-defined]
+        elif hasattr(c, "kp") and hasattr(c, "kd"):
+            gains = f"kp = {_short(c.kp)}, kd = {_short(c.kd)}"  # type: ignore[attr-defined]
+        else:
+            gains = type(c).__name__
         parts = [f"{c.name}: b = {_short(c.barrier.b)}", gains]
         if isinstance(c, StateFeedback):
             parts.append(f"Gamma = {_short(c.gamma)}, sigma = {_short(c.sigma)}")
@@ -269,20 +278,20 @@ class Experiment:
     def design(self, kind: str) -> Controller:
         """The controller the defaults give this experiment's robot (with its locked joints) for
         ``kind``: the paper's for ``paper-2dof`` with nothing locked, else :func:`generic_defaults`."""
-        if kind not in CONTROLLERS:
-            raise ConfigurationError(f"unknown controller {kind!r}; expected one of {', '.join(CONTROLLERS)}")
+        name, cls = resolve_controller(kind)
+        if name not in BUILTIN_KINDS:
+            return cls.design_for(self)
         if self.robot == "paper-2dof" and not self.locked_joints:
-            return _paper_controller(kind)
-        return generic_defaults(self.load_robot(), controller=kind).controller
+            return _paper_controller(name)
+        return generic_defaults(self.load_robot(), controller=name).controller
 
     def with_controller_kind(self, kind: str) -> Experiment:
         """Another controller type: the design for ``kind`` on this robot (:meth:`design`), with
         this experiment's barrier kind kept (converted by its small-error action, unless this is
         PD, whose barrier only reports); the plant, reference, disturbance and integrator stay.
         """
-        if kind not in CONTROLLERS:
-            raise ConfigurationError(f"unknown controller {kind!r}; expected one of {', '.join(CONTROLLERS)}")
-        if type(self.controller) is CONTROLLERS[kind]:  # not isinstance: OutputFeedback is a StateFeedback
+        _, cls = resolve_controller(kind)
+        if type(self.controller) is cls:  # not isinstance: OutputFeedback is a StateFeedback
             return self
         return dataclasses.replace(self, controller=self._keep_barrier_kind(self.design(kind)))
 
@@ -476,14 +485,12 @@ class Experiment:
 
 
 def _kind_name(controller: Controller) -> str:
-    """The CLI name of a controller's class (``state-feedback``, ...)."""
-    for k, cls in CONTROLLERS.items():
-        if type(controller) is cls:
-            return k
-    raise ConfigurationError(
-        f"{type(controller).__name__} is not one of the registered kinds ({', '.join(CONTROLLERS)}); "
-        "there is no design to re-derive for another robot"
-    )
+    """The CLI name of a controller's class (``state-feedback``, ..., or ``module:Class``)."""
+    return controller_name(type(controller))
+
+
+#: The kinds the generic design (and the paper) knows; other classes design themselves (Controller.design_for).
+BUILTIN_KINDS = ("model-based", "state-feedback", "output-feedback", "pd")
 
 
 def _short(v: Any) -> str:
@@ -579,8 +586,11 @@ def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -
       deadzone with breakpoints at +-5 % and the paper's disturbance at 2 % of tau_i, never more
       than the effort limit allows; the URDF damping.
     """
-    if controller not in CONTROLLERS:
-        raise ConfigurationError(f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}")
+    if controller not in BUILTIN_KINDS:
+        raise ConfigurationError(
+            f"the generic design knows {', '.join(BUILTIN_KINDS)}, not {controller!r}; a class of yours designs "
+            "itself (Controller.design_for)"
+        )
     n = robot.n
     lo, hi = robot.lower_limits, robot.upper_limits
     finite = np.isfinite(lo) & np.isfinite(hi)

@@ -7,7 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+import nlinkbln as nb
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -83,3 +86,35 @@ def test_custom_controller_runs_unchanged_in_the_loops(capsys: pytest.CaptureFix
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=EXAMPLES.parent.parent)
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+@pytest.mark.parametrize("robot", ["paper-2dof", "ur5"])
+def test_a_controller_outside_the_package_is_named_by_import_path(robot: str, tmp_path: Path) -> None:
+    """Issue 20.3 (the registry part): copied into an empty folder, the example's class runs as
+    --controller custom_controller:BarrierPD in simulate and check, designed for the robot by its
+    design_for (ur5's gains, not the paper's), and its result's TOML names it by that path."""
+    import shutil
+    import subprocess
+    import sys
+
+    shutil.copy(EXAMPLES / "custom_controller.py", tmp_path / "custom_controller.py")
+    exe = Path(sys.executable).parent / "nlinkbln"
+    spec = "custom_controller:BarrierPD"
+    run = subprocess.run([str(exe), "simulate", "--robot", robot, "--controller", spec, "--duration", "0.3",
+                          "--out", "run", "--no-plots", "--quiet"], cwd=tmp_path, capture_output=True, text=True)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    check = subprocess.run([str(exe), "check", robot, "--controller", spec, "--duration", "0.3", "--json"],
+                           cwd=tmp_path, capture_output=True, text=True)  # fmt: skip
+    assert check.returncode == 0, check.stderr
+    import json
+
+    row = json.loads(check.stdout)[0]
+    assert row["controller"] == spec and row["passed"]
+    r = nb.SimulationResult.load(tmp_path / "run" / "result.npz")
+    assert r.config["controller"]["type"] == spec and r.status == "completed"
+    kp = np.asarray(r.config["controller"]["kp"], dtype=float)
+    if robot == "ur5":  # scaled per joint by the generic PD design: the shoulder far stiffer than the wrist
+        assert kp.ndim == 1 and kp.max() / kp.min() > 10
+    bad = subprocess.run([str(exe), "simulate", "--controller", "custom_controller:Nope", "--print-config"],
+                         cwd=tmp_path, capture_output=True, text=True)  # fmt: skip
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "has no 'Nope'" in bad.stderr

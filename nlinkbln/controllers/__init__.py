@@ -1,15 +1,21 @@
-"""The controllers: model-based BLF, state- and output-feedback RBF-BLF, PD + gravity."""
+"""The controllers: model-based BLF, state- and output-feedback RBF-BLF, PD + gravity.
 
-from .base import Controller, GainWarning
+Each registers its CLI name with :func:`~nlinkbln.controllers.base.register_controller`;
+:data:`CONTROLLERS` is that registry, and :func:`resolve_controller` also takes ``module:Class``.
+"""
+
+from .base import CONTROLLERS, Controller, GainWarning, register_controller, resolve_controller
 from .model_based import ModelBased, PDGravity
 from .rbf_blf import OutputFeedback, StateFeedback
 
-__all__ = ["Controller", "GainWarning", "ModelBased", "OutputFeedback", "PDGravity", "StateFeedback"]
-
-#: CLI names -> classes
-CONTROLLERS = {
-    "model-based": ModelBased,
-    "state-feedback": StateFeedback,
-    "output-feedback": OutputFeedback,
-    "pd": PDGravity,
-}
+__all__ = [
+    "CONTROLLERS",
+    "Controller",
+    "GainWarning",
+    "ModelBased",
+    "OutputFeedback",
+    "PDGravity",
+    "StateFeedback",
+    "register_controller",
+    "resolve_controller",
+]

@@ -13,7 +13,7 @@ from .._serial import to_plain
 from ..barriers import Barrier
 from ..exceptions import ConfigurationError
 
-__all__ = ["TERMS", "Controller", "GainWarning"]
+__all__ = ["CONTROLLERS", "TERMS", "Controller", "GainWarning", "register_controller", "resolve_controller"]
 
 #: The Pinocchio terms a controller's stage can ask for: none; the gravity vector G(q) (passed
 #: as R, with C = 0); or R = RNEA(q, q', alpha') = M alpha' + C q' + G and the Coriolis matrix C.
@@ -107,6 +107,14 @@ class Controller:
         """Named slices of z that hold network weights (for the weight-norm plots)."""
         return []
 
+    @classmethod
+    def design_for(cls, experiment: Any) -> Controller:
+        """This class's controller for an experiment's robot, when it is selected by name on the
+        command line (``--controller module:Class``) or in a sweep: override it to scale the gains to
+        the robot, e.g. from ``experiment.design("pd")`` or ``experiment.load_robot()``. The
+        default is the class's own defaults."""
+        return cls()
+
     def check_interface(self) -> None:
         """Refuse a controller class whose ``terms`` or ``kernels`` do not follow the interface.
 
@@ -158,3 +166,59 @@ class Controller:
                 stacklevel=4,
             )
         return k1v, K2m
+
+
+#: CLI and TOML names -> controller classes, in the order the CLI lists them (filled by
+#: :func:`register_controller`; a class named by import path joins when first resolved).
+CONTROLLERS: dict[str, type[Controller]] = {}
+_ORDER: dict[str, int] = {}
+
+
+def register_controller(name: str, *, order: int = 100) -> Any:
+    """Class decorator: make a controller selectable as ``--controller NAME`` (and a sweep's
+    ``controller`` axis, ``check --controller``); ``order`` places it in the CLI's lists."""
+
+    def deco(cls: type[Controller]) -> type[Controller]:
+        _ORDER[name] = order
+        CONTROLLERS[name] = cls
+        ranked = sorted(CONTROLLERS, key=lambda k: _ORDER[k])
+        items = [(k, CONTROLLERS[k]) for k in ranked]
+        CONTROLLERS.clear()
+        CONTROLLERS.update(items)
+        return cls
+
+    return deco
+
+
+def controller_name(cls: type) -> str:
+    """The name a controller class is selected by: its registered name, else ``module:Class``."""
+    for k, c in CONTROLLERS.items():
+        if c is cls:
+            return k
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def resolve_controller(spec: str) -> tuple[str, type[Controller]]:
+    """``(name, class)`` for a registered name (``state-feedback``, ...) or an import path
+    ``module:Class`` of a Controller subclass written anywhere (the working folder is searched
+    first, as ``python -m`` does); the class is then registered under that path.
+
+    Raises:
+        ConfigurationError: Unknown name, a module that cannot be imported, no such class, or
+            not a Controller (one line, naming the spec).
+    """
+    from .._serial import import_class
+
+    if not isinstance(spec, str) or not spec:
+        raise ConfigurationError(f"controller must be a name or module:Class, got {spec!r}")
+    if spec in CONTROLLERS:
+        return spec, CONTROLLERS[spec]
+    if ":" not in spec:
+        raise ConfigurationError(
+            f"unknown controller {spec!r}; expected one of {', '.join(CONTROLLERS)}, or module:Class for one of yours"
+        )
+    cls = import_class(spec, what="controller")
+    if not (isinstance(cls, type) and issubclass(cls, Controller)):
+        raise ConfigurationError(f"controller {spec!r} is {cls!r}, not a subclass of nlinkbln.Controller")
+    register_controller(spec, order=1000)(cls)
+    return spec, cls

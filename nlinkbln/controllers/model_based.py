@@ -20,7 +20,7 @@ from ..barriers.base import BARRIER_T
 from ..deadzone import deadzone_inverse
 from ..disturbance import disturbance_known
 from ..plant import plant_input
-from .base import Controller
+from .base import Controller, register_controller
 from .common import prepare
 
 __all__ = ["ModelBased", "PDGravity"]
@@ -112,6 +112,7 @@ def pd_finish(s, t, h, sys, law, R, C):
 
 
 @register
+@register_controller("model-based", order=0)
 @dataclass(frozen=True)
 class ModelBased(Controller):
     """Model-based BLF control, eq. (25), with the robot's own M, C, G (Pinocchio).
@@ -153,6 +154,7 @@ class ModelBased(Controller):
 
 
 @register
+@register_controller("pd", order=3)
 @dataclass(frozen=True)
 class PDGravity(Controller):
     """Baseline: tau = G(q) - Kp e1 - Kd (q' - q_d'), no deadzone compensation.

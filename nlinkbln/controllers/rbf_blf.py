@@ -21,7 +21,7 @@ from ..exceptions import ConfigurationError
 from ..observer import OBSERVER_T, HighGainObserver, derivative, estimate
 from ..plant import plant_input
 from ..rbf import NETWORK_T, RBFNetwork, empty_network_record, network
-from .base import Controller
+from .base import Controller, register_controller
 from .common import errors
 
 __all__ = ["OutputFeedback", "StateFeedback"]
@@ -174,6 +174,7 @@ def rbf_stage(s, t, h, sys, law, ddq_prev):
 
 
 @register
+@register_controller("state-feedback", order=1)
 @dataclass(frozen=True)
 class StateFeedback(Controller):
     """State-feedback RBF-BLF control, eq. (28)-(30).
@@ -329,6 +330,7 @@ class StateFeedback(Controller):
 
 
 @register
+@register_controller("output-feedback", order=2)
 @dataclass(frozen=True)
 class OutputFeedback(StateFeedback):
     """Output-feedback RBF-BLF control, eq. (45)-(56): only q is measured.
