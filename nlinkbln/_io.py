@@ -64,14 +64,19 @@ def write_json(path: Path, doc: Any) -> None:
 
 #: The marker a run leaves in its out folder until it ends (a killed run leaves it behind).
 IN_PROGRESS = "IN_PROGRESS"
+#: The files a run writes into its out folder (their atomic-write temporaries are ``NAME.*.tmp``).
+RUN_FILES = ("result.npz", "summary.json", "motion.html", IN_PROGRESS)
 
 
 def begin_run(folder: Path, what: str) -> None:
     """Mark ``folder`` as holding a run in progress and clear a killed run's temporaries."""
+    import re
     import time
 
-    for stale in folder.glob("*.tmp"):
-        stale.unlink(missing_ok=True)
+    ours = re.compile(r"(" + "|".join(re.escape(n) for n in RUN_FILES) + r"|[\w-]+\.png)(\.[^.]+)?\.tmp")
+    for stale in folder.glob("*.tmp"):  # only the temporaries of our own files, never a user's
+        if ours.fullmatch(stale.name):
+            stale.unlink(missing_ok=True)
     write_atomic(
         folder / IN_PROGRESS, lambda fh: fh.write(f"{what}\nstarted {time.ctime()}, pid {os.getpid()}\n"), text=True
     )

@@ -193,3 +193,14 @@ def test_the_skeleton_stands_out_on_meshcat_blue() -> None:
     assert colours <= {tuple(c[:3]) for c in SKELETON_COLOURS} and len(colours) == 2
     for c in colours:  # neither is the old pale blue-grey, close to meshcat's background
         assert not (c[2] > c[0] and c[2] > 0.6)
+
+
+def test_a_run_clears_only_its_own_temporaries(tmp_path: Path) -> None:
+    from nlinkbln._io import begin_run, end_run
+
+    for name in ("result.npz.x1.tmp", "summary.json.tmp", "error.png.ab.tmp", "notes.tmp", "mine.txt.tmp"):
+        (tmp_path / name).write_text("x")
+    begin_run(tmp_path, "test")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["IN_PROGRESS", "mine.txt.tmp", "notes.tmp"]
+    end_run(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mine.txt.tmp", "notes.tmp"]
