@@ -28,7 +28,7 @@ from . import _integrate as K
 from ._checks import per_joint, positive_scalar
 from ._loop import bind_law
 from ._loop import entry_point as _entry_point
-from ._records import FLOAT, FP, INT, Record, RecordProxy, address, keep, shift
+from ._records import FLOAT, FP, INT, IP, Record, RecordProxy, address, keep, shift
 from ._system import build_system
 from .controllers.base import Controller
 from .exceptions import BoundExceeded, ConfigurationError, MeasurementError
@@ -59,7 +59,8 @@ LOOP_T = LoopType(
         ("z", FP),  # its z part
         ("zd", FP),  # z' at the loaded state (the stage's slope)
         ("tau", FP),  # the law's torque
-        ("nw", INT),  # weights in z (explicit Euler)
+        ("euler", IP),  # the parts of z advanced by explicit Euler: (start, stop) pairs
+        ("neuler", INT),  # how many
         ("po", INT),  # where pi starts in z
         ("r", INT),  # the observer's order (0: none)
         ("phi", FP),  # exp(A dt) (r, r)
@@ -74,7 +75,7 @@ LOOP_T = LoopType(
 
 
 @njit(cache=True)
-def _new_loop(dt, y0, zd, tau, nw, po, r, phi, gam, fo, decay, scratch, tau_hold, observer, n):
+def _new_loop(dt, y0, zd, tau, euler, po, r, phi, gam, fo, decay, scratch, tau_hold, observer, n):
     rec = structref.new(LOOP_T)
     rec.n, rec.dt, rec.y0, rec.z, rec.zd, rec.tau = (
         n,
@@ -84,7 +85,8 @@ def _new_loop(dt, y0, zd, tau, nw, po, r, phi, gam, fo, decay, scratch, tau_hold
         address(zd),
         address(tau),
     )
-    rec.nw, rec.po, rec.r, rec.phi, rec.gam = nw, po, r, address(phi), address(gam)
+    rec.euler, rec.neuler = address(euler), euler.size // 2
+    rec.po, rec.r, rec.phi, rec.gam = po, r, address(phi), address(gam)
     rec.fo, rec.decay, rec.scratch, rec.observer = fo, decay, address(scratch), observer
     rec.tau_hold = address(tau_hold)
     return rec
@@ -115,8 +117,10 @@ def _advance(lp, qm, tau_out):
     """z over one period with the measurement qm held: Euler on the weights (slope zd), exact
     observer and filter; tau out, and held for the next period (as RK4 holds a step's torque)."""
     n, z, zd, tau, dt = lp.n, lp.z, lp.zd, lp.tau, lp.dt
-    for j in range(lp.nw):
-        z[j] += dt * zd[j]
+    eu = lp.euler
+    for p in range(lp.neuler):
+        for j in range(eu[2 * p], eu[2 * p + 1]):
+            z[j] += dt * zd[j]
     th = lp.tau_hold
     for i in range(n):
         tau_out[i] = tau[i]
@@ -204,24 +208,33 @@ class Runtime:
         self._dq = np.zeros(n)
         self._zero = zero = np.zeros(n)
         self._law, _ = bind_law(controller, robot, self.system, self.dt)
-        # the parts of z and their discrete maps (see Controller.state_parts)
-        parts = controller.state_parts(n)
-        nw = sum(sl.stop - sl.start for name, sl in parts.items() if name in ("W", "W_tau"))
-        self.output_feedback = "pi" in parts
-        obs = controller.observer if self.output_feedback else HighGainObserver()  # type: ignore[attr-defined]
-        po, r = (parts["pi"].start, obs.order) if self.output_feedback else (0, 0)
-        # the observer, linear in its own state, exactly over the period with q held
-        phi, gam, _ = obs.step_maps(self.dt) if r else (np.zeros((1, 1)), np.zeros(1), None)
-        fo, decay = -1, 0.0
-        if "tau_f" in parts:
-            fo = parts["tau_f"].start
-            decay = math.exp(-self.dt / controller.tau_filter_time)  # type: ignore[attr-defined]
-        self._parts = parts
-        self._obs = obs.record(n)  # its estimate is the observer's kernel (a placeholder without one)
-        keep_arrays = (work.y0, work.k, work.rec, phi, gam, np.zeros(max(r, 1)), work.tau_hold)
+        # the parts of z and how a period advances each (Controller.state_layout): no controller named
+        layout = controller.state_layout(n, self.dt)
+        kinds = {p.advance for p in layout}
+        if not kinds <= {"euler", "observer", "filter"}:
+            raise ConfigurationError(
+                f"{controller.label}: unknown state advance {sorted(kinds)}; use euler, observer or filter"
+            )
+        obs_parts = [p for p in layout if p.advance == "observer"]
+        filt_parts = [p for p in layout if p.advance == "filter"]
+        if len(obs_parts) > 1 or len(filt_parts) > 1:
+            raise ConfigurationError(f"{controller.label}: Runtime takes at most one observer and one filter part")
+        euler = np.array([b for p in layout if p.advance == "euler" for b in (p.slice.start, p.slice.stop)] or [0, 0],
+                         dtype=np.int64)  # fmt: skip
+        #: True when the law reads q only (an observer part estimates q').
+        self.output_feedback = bool(obs_parts)
+        if obs_parts:
+            po, r = obs_parts[0].slice.start, obs_parts[0].shape[1]
+            phi, gam, self._obs = obs_parts[0].maps
+        else:
+            po, r, phi, gam = 0, 0, np.zeros((1, 1)), np.zeros(1)
+            self._obs = HighGainObserver().record(n)  # a placeholder: no estimate is read without an observer
+        fo, decay = (filt_parts[0].slice.start, float(filt_parts[0].maps)) if filt_parts else (-1, 0.0)
+        self._layout = layout
+        keep_arrays = (work.y0, work.k, work.rec, phi, gam, np.zeros(max(r, 1)), work.tau_hold, euler)
         self._loop = keep(
             _new_loop(
-                self.dt, work.y0, work.zdot(), work.row("tau"), nw, po, r, phi, gam, fo, decay, keep_arrays[5],
+                self.dt, work.y0, work.zdot(), work.row("tau"), euler, po, r, phi, gam, fo, decay, keep_arrays[5],
                 work.tau_hold, self._obs, n,
             ),
             keep_arrays, self._obs,
@@ -332,17 +345,10 @@ class Runtime:
     # ----------------------------------------------------------------- its state
     @property
     def state(self) -> dict[str, np.ndarray]:
-        """The named parts of z (``Controller.state_parts``): ``W`` and ``W_tau`` (nodes x n),
-        ``pi`` (n x r), ``tau_f`` (n,)."""
+        """The named parts of z (``Controller.state_layout``) in their shapes: for the RBF controllers
+        ``W`` and ``W_tau`` (nodes x n), ``pi`` (n x r), ``tau_f`` (n,)."""
         z = self.work.z()
-        n = self.n
-        out: dict[str, np.ndarray] = {}
-        for name, sl in self._parts.items():
-            part = z[sl].copy()
-            out[name] = (
-                part.reshape(-1, n) if name in ("W", "W_tau") else (part.reshape(n, -1) if name == "pi" else part)
-            )
-        return out
+        return {p.name: z[p.slice].copy().reshape(p.shape) for p in self._layout}
 
     def save_state(self, path: str | Path) -> Path:
         """Write z (and the last step's time) to an .npz: a warm start for :meth:`load_state`."""

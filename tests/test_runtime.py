@@ -219,3 +219,29 @@ def test_the_runtime_follows_simulate_on_ur5(kind: str) -> None:
     assert out["status"] == "completed", out["message"]
     b = ctrl.bound(n)
     assert np.abs(out["q"] - s.q).max() < 0.01 * b.min()
+
+
+@pytest.mark.parametrize("robot", ["paper-2dof", "ur5"])
+def test_a_stateful_controller_of_a_test_file_runs_in_the_runtime(robot: str) -> None:
+    """Issue 20.1 (the Runtime part): Runtime advanced only the RBF controllers' W and W_tau by name,
+    so any other controller's state stayed frozen; it now advances every part its layout names. A
+    PID (z' = e1, written in tests/_pid_law.py) at 10 kHz follows simulate() within 1 % of b."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _pid_law import PIDGravity
+
+    exp = nb.Experiment.for_robot(robot, controller="pd")
+    plant, _, ref = exp.build()
+    plant = nb.Plant(plant.robot, deadzone=nb.NoDeadzone(), disturbance=plant.disturbance)
+    ctrl = PIDGravity.design_for(exp)
+    n = plant.n
+    q0, dq0 = ref(0.0, n)[0], np.asarray(exp.dq0 if exp.dq0 is not None else np.zeros(n), dtype=float)
+    s = nb.simulate(plant, ctrl, ref, duration=0.5, integrator="rk4", dt=1e-4, q0=q0, dq0=dq0)
+    rt = Runtime(plant, ctrl, ref, dt=1e-4)
+    out = run_loop(rt, HeldTorquePlant(plant), q0=q0, dq0=dq0, duration=0.5)
+    assert out["status"] == "completed", out["message"]
+    b = ctrl.bound(n)
+    assert np.abs(out["q"] - s.q).max() < 0.01 * b.min()
+    assert np.abs(rt.state["integral"]).max() > 0  # it moved
+    np.testing.assert_allclose(rt.state["integral"], s.z_final, atol=0.05 * np.abs(s.z_final).max())

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
@@ -18,6 +18,28 @@ __all__ = ["CONTROLLERS", "TERMS", "Controller", "GainWarning", "register_contro
 #: The Pinocchio terms a controller's stage can ask for: none; the gravity vector G(q) (passed
 #: as R, with C = 0); or R = RNEA(q, q', alpha') = M alpha' + C q' + G and the Coriolis matrix C.
 TERMS = ("none", "gravity", "rnea+coriolis")
+
+
+class StatePart(NamedTuple):
+    """One named part of a controller's state z, as a loop advances it (see
+    :meth:`Controller.state_layout`).
+
+    Attributes:
+        name: Its name (``W``, ``pi``, ...; what ``Runtime.state`` calls it).
+        slice: Where it lies in z.
+        advance: ``"euler"`` (z += dt z'), ``"observer"`` (exactly, per joint: z_i <- Phi z_i + Gamma q_i,
+            ``maps = (Phi, Gamma, the observer's kernel record)``, row-major (n, r); the law then reads
+            q only and its velocity estimate) or ``"filter"`` (exactly: z <- tau + (z - tau) decay,
+            ``maps = decay``).
+        shape: Its shape (flat in z, row-major).
+        maps: The exact maps of the observer or filter (None for Euler).
+    """
+
+    name: str
+    slice: slice
+    advance: str
+    shape: tuple[int, ...]
+    maps: Any = None
 
 
 class GainWarning(UserWarning):
@@ -106,6 +128,17 @@ class Controller:
     def weight_blocks(self, n: int) -> list[tuple[str, slice]]:
         """Named slices of z that hold network weights (for the weight-norm plots)."""
         return []
+
+    def state_layout(self, n: int, dt: float) -> list[StatePart]:
+        """How a loop at period dt (:class:`~nlinkbln.runtime.Runtime`) advances each named part of z.
+
+        The default: every part of :meth:`state_parts` (or, without names, the whole z as ``"z"``)
+        by explicit Euler on the law's slope, in its flat shape. A controller whose parts are linear
+        in themselves overrides it to give their exact maps (the RBF controllers' observer and
+        torque filter).
+        """
+        parts = self.state_parts(n) or ({"z": slice(0, self.state_size(n))} if self.state_size(n) else {})
+        return [StatePart(name, sl, "euler", (sl.stop - sl.start,)) for name, sl in parts.items()]
 
     @classmethod
     def design_for(cls, experiment: Any) -> Controller:

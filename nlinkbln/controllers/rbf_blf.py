@@ -4,6 +4,7 @@ feedback with the high-gain observer (45)-(56). Their law record and their one s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -21,7 +22,7 @@ from ..exceptions import ConfigurationError
 from ..observer import OBSERVER_T, HighGainObserver, derivative, estimate
 from ..plant import plant_input
 from ..rbf import NETWORK_T, RBFNetwork, empty_network_record, network
-from .base import Controller, register_controller
+from .base import Controller, StatePart, register_controller
 from .common import errors
 
 __all__ = ["OutputFeedback", "StateFeedback"]
@@ -283,6 +284,21 @@ class StateFeedback(Controller):
             size = self.state_size(n)
             parts["tau_f"] = slice(size - f, size)
         return parts
+
+    def state_layout(self, n: int, dt: float) -> list[StatePart]:  # noqa: D102
+        # the weights by Euler; the observer, linear in its own state, and the torque filter exactly
+        N1, N2 = self._nodes()
+        out = []
+        for name, sl in self.state_parts(n).items():
+            if name == "pi":
+                obs = self.observer  # type: ignore[attr-defined]
+                phi, gam, _ = obs.step_maps(dt)
+                out.append(StatePart(name, sl, "observer", (n, obs.order), (phi, gam, obs.record(n))))
+            elif name == "tau_f":
+                out.append(StatePart(name, sl, "filter", (n,), math.exp(-dt / self.tau_filter_time)))
+            else:
+                out.append(StatePart(name, sl, "euler", (N1 if name == "W" else N2, n)))
+        return out
 
     def weight_blocks(self, n: int) -> list[tuple[str, slice]]:  # noqa: D102
         N1, N2 = self._nodes()
