@@ -319,20 +319,34 @@ def test_an_unrelated_meshcat_server_is_not_counted(tmp_path: Path) -> None:
     """Issue 9.13: a server this test did not start (reparented away from it) is not ours."""
     from nlinkbln.recording import _free_port
 
-    url = f"tcp://127.0.0.1:{_free_port()}"
     pidfile = tmp_path / "pid"
-    # the shell starts the server in the background and exits: the server is nobody's child here
-    subprocess.run(
-        ["sh", "-c", f'"{sys.executable}" -m meshcat.servers.zmqserver --zmq-url {url} '
-         f'>/dev/null 2>&1 </dev/null & echo $! > "{pidfile}"'],
-        check=True,
-    )  # fmt: skip
-    pid = int(pidfile.read_text())
-    try:
+
+    def start() -> int:
+        """The shell starts the server in the background and exits: the server is nobody's child here."""
+        url = f"tcp://127.0.0.1:{_free_port()}"
+        subprocess.run(
+            ["sh", "-c", f'"{sys.executable}" -m meshcat.servers.zmqserver --zmq-url {url} '
+             f'>/dev/null 2>&1 </dev/null & echo $! > "{pidfile}"'],
+            check=True,
+        )  # fmt: skip
+        return int(pidfile.read_text())
+
+    def cmdline(pid: int) -> bytes:
+        try:
+            return Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            return b""
+
+    for _ in range(3):  # a server that lost its port to another process in a busy run exits: start another
+        pid = start()
         deadline = time.monotonic() + 10
-        while not Path(f"/proc/{pid}/cmdline").read_bytes() and time.monotonic() < deadline:
+        while not cmdline(pid) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert b"meshcat" in Path(f"/proc/{pid}/cmdline").read_bytes()
+        time.sleep(0.3)
+        if b"meshcat" in cmdline(pid):
+            break
+    try:
+        assert b"meshcat" in cmdline(pid)
         assert _meshcat_processes() == []
         with meshcat_server():
             assert len(_meshcat_processes()) == 1
