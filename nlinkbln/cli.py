@@ -122,7 +122,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--bound", type=_per_joint_list, metavar="B", help="bound b on |e1| (one value or per joint)")
     s.add_argument("--k1", type=_per_joint_list, metavar="K", help="gains k_i of alpha (PD: kp)")
     s.add_argument("--k2", type=_per_joint_list, metavar="K", help="K2 = diag(K) (PD: kd)")
-    s.add_argument("--deadzone", choices=["paper", "linear", "none"], help="input deadzone")
+    s.add_argument(
+        "--deadzone", metavar="KIND",
+        help="input deadzone: paper, linear (the defaults' breakpoints), none, or module:Class for one of yours",
+    )  # fmt: skip
     s.add_argument("--disturbance", choices=["paper", "none"], help="external disturbance")
     s.add_argument(
         "--no-saturation",
@@ -317,7 +320,6 @@ def _one_line(exc: BaseException) -> str:
 def _experiment(args: argparse.Namespace) -> Any:
     import dataclasses
 
-    from .deadzone import LinearDeadzone, NoDeadzone, NonlinearDeadzone
     from .disturbance import Disturbance
     from .experiment import Experiment
 
@@ -350,10 +352,7 @@ def _experiment(args: argparse.Namespace) -> Any:
     if args.bound is not None or args.unconstrained:
         exp = exp.with_bound(args.bound, constrained=False if args.unconstrained else None)
     if args.deadzone is not None:
-        dz = {"paper": NonlinearDeadzone(), "none": NoDeadzone()}.get(args.deadzone)
-        if dz is None:  # linear: keep the breakpoints of a linear default, else the paper's
-            dz = exp.deadzone if isinstance(exp.deadzone, LinearDeadzone) else LinearDeadzone()
-        exp = dataclasses.replace(exp, deadzone=dz)
+        exp = dataclasses.replace(exp, deadzone=_deadzone(args.deadzone, exp.deadzone))
     if args.disturbance is not None:
         exp = dataclasses.replace(
             exp, disturbance=Disturbance.paper() if args.disturbance == "paper" else Disturbance.none()
@@ -364,6 +363,22 @@ def _experiment(args: argparse.Namespace) -> Any:
         if getattr(args, name) is not None:
             exp = dataclasses.replace(exp, **{name: getattr(args, name)})
     return exp
+
+
+def _deadzone(kind: str, current: Any) -> Any:
+    """The deadzone ``--deadzone KIND`` names: a registered kind (one of the same class keeps its
+    breakpoints, so ``linear`` on a generic robot keeps the robot's) or ``module:Class``."""
+    from ._serial import import_class
+    from .deadzone import DEADZONES, Deadzone
+
+    cls = DEADZONES.get(kind)
+    if cls is None and ":" in kind:
+        cls = import_class(kind, what="deadzone")
+    if not (isinstance(cls, type) and issubclass(cls, Deadzone)):
+        raise ConfigurationError(
+            f"unknown deadzone {kind!r}; expected one of {', '.join(DEADZONES)}, or module:Class for one of yours"
+        )
+    return current if type(current) is cls else cls()
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

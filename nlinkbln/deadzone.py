@@ -213,6 +213,20 @@ def _apply_inverse(dz, u):
 
 
 # ---- the classes ---------------------------------------------------------------------------
+#: CLI names -> deadzone classes (filled by :func:`register_deadzone`; ``--deadzone NAME``).
+DEADZONES: dict[str, type] = {}
+
+
+def register_deadzone(name: str) -> Any:
+    """Class decorator: make a deadzone selectable as ``--deadzone NAME``."""
+
+    def deco(cls: type) -> type:
+        DEADZONES[name] = cls
+        return cls
+
+    return deco
+
+
 class Deadzone:
     """Base of the deadzones. Subclasses set ``kind`` and define ``params(n)``."""
 
@@ -255,6 +269,7 @@ class Deadzone:
 
 
 @register
+@register_deadzone("none")
 @dataclass(frozen=True)
 class NoDeadzone(Deadzone):
     """D(tau) = tau."""
@@ -266,6 +281,7 @@ class NoDeadzone(Deadzone):
 
 
 @register
+@register_deadzone("linear")
 @dataclass(frozen=True)
 class LinearDeadzone(Deadzone):
     """The standard linear deadzone.
@@ -299,6 +315,7 @@ class LinearDeadzone(Deadzone):
 
 
 @register
+@register_deadzone("paper")
 @dataclass(frozen=True)
 class NonlinearDeadzone(Deadzone):
     """The paper's deadzone, eq. (2) with (85)-(86) as corrected in READING.md.

@@ -104,6 +104,21 @@ def _evaluate(ref, t, out):
     reference(ref, t, address(out[0]), address(out[1]), address(out[2]))
 
 
+#: Names -> reference classes (filled by :func:`register_reference`).
+REFERENCES: dict[str, type] = {}
+
+
+def register_reference(name: str) -> Any:
+    """Class decorator: name a reference kind (``REFERENCES[name]``); TOML names it by class, or
+    ``module:Class`` for one of yours."""
+
+    def deco(cls: type) -> type:
+        REFERENCES[name] = cls
+        return cls
+
+    return deco
+
+
 class Reference:
     """Base of the references: ``ref(t, n)`` returns (q_d, q_d', q_d'') each of shape (n,)."""
 
@@ -141,6 +156,7 @@ class Reference:
 
 
 @register
+@register_reference("sinusoid")
 @dataclass(frozen=True)
 class Sinusoid(Reference):
     """q_d,i(t) = offset_i + amplitude_i sin(frequency_i t + phase_i).
@@ -176,6 +192,7 @@ class Sinusoid(Reference):
 
 
 @register
+@register_reference("quintic")
 @dataclass(frozen=True)
 class Quintic(Reference):
     """Quintic point-to-point motion through waypoints, at rest at each waypoint.
@@ -209,6 +226,7 @@ class Quintic(Reference):
 
 
 @dataclass(frozen=True)
+@register_reference("function")
 class FunctionReference(Reference):
     """Any callable ``fn(t) -> (q_d, q_d', q_d'')``, each of shape (n,).
 

@@ -103,3 +103,22 @@ def test_inverse_with_an_empty_hump_table_stays_in_bounds() -> None:
     assert hump_table(br, TAU_TABLE_MAX).shape == (0, 3)
     assert dz_inverse(DZ_PAPER, br, -4.5, 1.0, 1.0, empty, 5.0) == br
     assert dz_inverse(DZ_PAPER, br, -4.5, 1.0, 1.0, empty, -8.0) == pytest.approx(-6.5)
+
+
+def test_the_cli_reads_the_deadzone_registry(tmp_path, monkeypatch, capsys) -> None:
+    """Issue 20.3: --deadzone takes the registry's names and module:Class; an unknown one is one line."""
+    from nlinkbln.cli import main
+    from nlinkbln.deadzone import DEADZONES
+
+    assert DEADZONES == {"none": nb.NoDeadzone, "linear": nb.LinearDeadzone, "paper": nb.NonlinearDeadzone}
+    (tmp_path / "mydz.py").write_text(
+        "from dataclasses import dataclass\nimport nlinkbln as nb\n\n\n"
+        "@dataclass(frozen=True)\nclass Narrow(nb.LinearDeadzone):\n    b_r: float = 0.5\n    b_l: float = -0.5\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "--deadzone", "mydz:Narrow", "--print-config"]) == 0
+    exp = nb.Experiment.from_toml(capsys.readouterr().out)
+    assert type(exp.deadzone).__name__ == "Narrow" and exp.deadzone.b_r == 0.5
+    assert main(["simulate", "--deadzone", "nope", "--print-config"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "expected one of none, linear, paper" in err
