@@ -41,6 +41,37 @@ def import_class(spec: str, *, what: str = "type") -> Any:
     return obj
 
 
+def resolve_kind(spec: Any, registry: dict[str, type], base: type, what: str) -> type:
+    """The class a registry name or an import path ``module:Class`` names: a subclass of ``base``.
+
+    Raises:
+        ConfigurationError: An unknown name, an import that fails, or a class of another kind (one line).
+    """
+    cls = registry.get(spec) if isinstance(spec, str) else None
+    if cls is None and isinstance(spec, str) and ":" in spec:
+        cls = import_class(spec, what=what)
+        if not (isinstance(cls, type) and issubclass(cls, base)):
+            raise ConfigurationError(f"{what} {spec!r} is {cls!r}, not a subclass of nlinkbln.{base.__name__}")
+    if cls is None:
+        raise ConfigurationError(
+            f"unknown {what} {spec!r}; expected one of {', '.join(registry)}, or module:Class for one of yours"
+        )
+    return cls
+
+
+def registrar(registry: dict[str, type]) -> Any:
+    """``register(name)``, a class decorator that enters a class in ``registry`` under ``name``."""
+
+    def register_as(name: str) -> Any:
+        def deco(cls: type) -> type:
+            registry[name] = cls
+            return cls
+
+        return deco
+
+    return register_as
+
+
 def type_name(cls: type) -> str:
     """The ``type`` a plain dict names ``cls`` by: its class name for nlinkbln's classes, the
     import path ``module:Class`` for a class defined elsewhere (so that a file reads back)."""

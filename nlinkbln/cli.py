@@ -368,16 +368,10 @@ def _experiment(args: argparse.Namespace) -> Any:
 def _deadzone(kind: str, current: Any) -> Any:
     """The deadzone ``--deadzone KIND`` names: a registered kind (one of the same class keeps its
     breakpoints, so ``linear`` on a generic robot keeps the robot's) or ``module:Class``."""
-    from ._serial import import_class
+    from ._serial import resolve_kind
     from .deadzone import DEADZONES, Deadzone
 
-    cls = DEADZONES.get(kind)
-    if cls is None and ":" in kind:
-        cls = import_class(kind, what="deadzone")
-    if not (isinstance(cls, type) and issubclass(cls, Deadzone)):
-        raise ConfigurationError(
-            f"unknown deadzone {kind!r}; expected one of {', '.join(DEADZONES)}, or module:Class for one of yours"
-        )
+    cls = resolve_kind(kind, DEADZONES, Deadzone, "deadzone")
     return current if type(current) is cls else cls()
 
 
@@ -405,7 +399,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if exp.notes:
             print(f"nlinkbln: {exp.notes}", file=sys.stderr)
         print(f"nlinkbln: {exp.describe()}", file=sys.stderr)
-    from ._io import begin_run, end_run
+    from ._io import begin_run, end_run, write_json
 
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)  # before the run: a folder that cannot be made fails now
@@ -425,7 +419,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         path = result.save(out / "result.npz")
         summary = result.summary()
         summary["wall_seconds"] = time.perf_counter() - t0
-        _write_json(out / "summary.json", summary)
+        write_json(out / "summary.json", summary)
         if not args.no_plots:
             _save_plots(result, out)
         if args.record:
@@ -469,12 +463,6 @@ def _bar(total: float, disabled: bool) -> Any:
         desc="simulating",
         bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} sim s [{elapsed}<{remaining}]",
     )
-
-
-def _write_json(path: Path, doc: Any) -> None:
-    from ._io import write_json
-
-    write_json(path, doc)
 
 
 def _save_plots(result: Any, out: Path) -> None:

@@ -19,7 +19,7 @@ from numba.experimental import structref
 
 from ._checks import as_tuple, check_kind, per_joint
 from ._records import FP, INT, Record, RecordProxy, address, c_array, keep, shift
-from ._serial import register
+from ._serial import register, registrar
 from .exceptions import ConfigurationError
 
 __all__ = ["Deadzone", "LinearDeadzone", "NoDeadzone", "NonlinearDeadzone"]
@@ -213,18 +213,9 @@ def _apply_inverse(dz, u):
 
 
 # ---- the classes ---------------------------------------------------------------------------
-#: CLI names -> deadzone classes (filled by :func:`register_deadzone`; ``--deadzone NAME``).
+#: CLI names -> deadzone classes (filled by ``@register_deadzone(NAME)``; ``--deadzone NAME``).
 DEADZONES: dict[str, type] = {}
-
-
-def register_deadzone(name: str) -> Any:
-    """Class decorator: make a deadzone selectable as ``--deadzone NAME``."""
-
-    def deco(cls: type) -> type:
-        DEADZONES[name] = cls
-        return cls
-
-    return deco
+register_deadzone = registrar(DEADZONES)
 
 
 class Deadzone:

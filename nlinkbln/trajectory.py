@@ -19,7 +19,7 @@ from numba.experimental import structref
 
 from ._checks import as_tuple, check_kind, per_joint
 from ._records import FP, INT, Record, RecordProxy, address, c_array, keep
-from ._serial import register
+from ._serial import register, registrar
 from .exceptions import ConfigurationError
 
 __all__ = ["FunctionReference", "Quintic", "Reference", "Sinusoid"]
@@ -104,19 +104,10 @@ def _evaluate(ref, t, out):
     reference(ref, t, address(out[0]), address(out[1]), address(out[2]))
 
 
-#: Names -> reference classes (filled by :func:`register_reference`).
+#: Names -> reference classes (filled by ``@register_reference(NAME)``); TOML names a reference by
+#: its class, or ``module:Class`` for one of yours.
 REFERENCES: dict[str, type] = {}
-
-
-def register_reference(name: str) -> Any:
-    """Class decorator: name a reference kind (``REFERENCES[name]``); TOML names it by class, or
-    ``module:Class`` for one of yours."""
-
-    def deco(cls: type) -> type:
-        REFERENCES[name] = cls
-        return cls
-
-    return deco
+register_reference = registrar(REFERENCES)
 
 
 class Reference:

@@ -240,18 +240,11 @@ def resolve_controller(spec: str) -> tuple[str, type[Controller]]:
         ConfigurationError: Unknown name, a module that cannot be imported, no such class, or
             not a Controller (one line, naming the spec).
     """
-    from .._serial import import_class
+    from .._serial import resolve_kind
 
     if not isinstance(spec, str) or not spec:
         raise ConfigurationError(f"controller must be a name or module:Class, got {spec!r}")
-    if spec in CONTROLLERS:
-        return spec, CONTROLLERS[spec]
-    if ":" not in spec:
-        raise ConfigurationError(
-            f"unknown controller {spec!r}; expected one of {', '.join(CONTROLLERS)}, or module:Class for one of yours"
-        )
-    cls = import_class(spec, what="controller")
-    if not (isinstance(cls, type) and issubclass(cls, Controller)):
-        raise ConfigurationError(f"controller {spec!r} is {cls!r}, not a subclass of nlinkbln.Controller")
-    register_controller(spec, order=1000)(cls)
+    cls = resolve_kind(spec, CONTROLLERS, Controller, "controller")
+    if spec not in CONTROLLERS:
+        register_controller(spec, order=1000)(cls)
     return spec, cls
