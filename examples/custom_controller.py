@@ -1,14 +1,16 @@
 """A new controller in one file: PD + gravity with the barrier term, written outside the package.
 
-Run: python examples/custom_controller.py [--duration 2] [--barrier log|tan]. The law is
+Run: python examples/custom_controller.py [--duration 2] [--barrier log|tan], or from any folder
+holding this file: ``nlinkbln simulate --robot ur5 --controller custom_controller:BarrierPD``
+(and ``nlinkbln check --controller custom_controller:BarrierPD``). The law is
 
     tau = G(q) - Kp e1 - Kd (q' - q_d') - dV1/de1,
 
-PD + gravity (the package's baseline) plus the barrier's term, so the bound holds. The file shows
-the whole extension interface of :class:`nlinkbln.Controller`: a record type for the law (its
-fields by name; ``k1`` and ``barrier`` are read by the package's ``prepare_stage``), a cached
-constructor, the ``prepare`` and ``finish`` kernels (compiled in this module), and a frozen
-dataclass declaring ``terms = "gravity"`` and ``kernels``. ``simulate``, ``evaluate`` and ``Runtime`` run it unchanged.
+PD + gravity (the package's baseline) plus the barrier's term, so the bound holds. It uses the
+public API only: a plain function of the stage's named inputs (``x.e1``, ``x.R``, ...: see
+:class:`nlinkbln.LawInput`) and of the parameters ``p``, and a frozen dataclass that subclasses
+:class:`nlinkbln.Law`. The package forms the stage, the errors, the terms, the saturation and the
+plant input; ``simulate``, ``evaluate``, ``Runtime``, ``check`` and sweeps run it unchanged.
 """
 
 from __future__ import annotations
@@ -18,65 +20,22 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
-from numba import njit
-from numba.experimental import structref
 
 import nlinkbln as nb
-from nlinkbln._integrate import stage_c
-from nlinkbln._records import FP, Record, RecordProxy, address, c_array, keep, shift
-from nlinkbln.barriers.base import BARRIER_T
-from nlinkbln.controllers.common import prepare_stage
-from nlinkbln.plant import plant_input
 
 
-@structref.register
-class BarrierPDLawType(Record):
-    """Numba type of the law's record."""
-
-
-class BarrierPDLaw(RecordProxy):
-    """k1 (for the errors), kp, kd (n, n), the barrier."""
-
-
-structref.define_boxing(BarrierPDLawType, BarrierPDLaw)
-LAW_T = BarrierPDLawType([("k1", FP), ("kp", FP), ("kd", FP), ("barrier", BARRIER_T)])
-
-
-@njit(cache=True)
-def _new_law(k1, kp, kd, barrier):
-    r = structref.new(LAW_T)
-    r.k1, r.kp, r.kd, r.barrier = address(k1), address(kp), address(kd), barrier
-    return r
-
-
-@njit(cache=True)
-def barrier_pd_prepare(s, t, h, sys, law, ddq_prev):
-    """The package's stage preparation (state, errors, alpha'), compiled here for this law's record
-    (the package's cached ``prepare`` must not hold a type other processes cannot import)."""
-    return prepare_stage(s, t, h, sys, law, ddq_prev)
-
-
-@njit(cache=True)
-def barrier_pd_finish(s, t, h, sys, law, G, C):
-    """tau = G - Kp e1 - Kd (q' - q_d') - barrier term, clipped to the command range; then the plant."""
-    work, plant = sys.work, sys.plant
-    n = work.n
-    dq = shift(work.ys, n)
-    e1, dqd, bar, tau = work.e1, work.dqd, work.bar, work.tau
-    kp, kd = law.kp, law.kd
+def barrier_pd(x, p, z, tau, dz):  # type: ignore[no-untyped-def]
+    """tau = G - Kp e1 - Kd (q' - q_d') - dV1/de1 (x.R is G(q) for terms = "gravity")."""
+    n = x.n
     for i in range(n):
-        acc = G[i] - bar[i]
+        acc = x.R[i] - x.bar[i]
         for j in range(n):
-            acc -= kp[i * n + j] * e1[j] + kd[i * n + j] * (dq[j] - dqd[j])
-        if plant.saturate == 1:
-            acc = min(max(acc, plant.cmd_lo[i]), plant.cmd_hi[i])
+            acc -= p.kp[i, j] * x.e1[j] + p.kd[i, j] * (x.dq[j] - x.dqd[j])
         tau[i] = acc
-    ts = t + stage_c(work, s) * h
-    return plant_input(plant, work, ts, t + 0.5 * h, dq, s)
 
 
 @dataclass(frozen=True)
-class BarrierPD(nb.Controller):
+class BarrierPD(nb.Law):
     """PD + gravity + the barrier term (see the module docstring).
 
     Attributes:
@@ -88,9 +47,13 @@ class BarrierPD(nb.Controller):
     kd: Any = 40.0
     barrier: Any = field(default_factory=nb.LogBarrier)
 
+    compute = barrier_pd
     terms: ClassVar[str] = "gravity"
-    kernels: ClassVar[tuple[Any, ...]] = (barrier_pd_prepare, barrier_pd_finish)
     label: ClassVar[str] = "barrier-pd"
+
+    def parameters(self, n: int) -> dict[str, np.ndarray]:
+        """The law's p: Kp and Kd as n x n matrices."""
+        return {"kp": self.matrix("kp", self.kp, n), "kd": self.matrix("kd", self.kd, n)}
 
     @classmethod
     def design_for(cls, experiment: Any) -> BarrierPD:
@@ -98,15 +61,6 @@ class BarrierPD(nb.Controller):
         scaled to ur5: the package's PD design for the robot plus its model-based barrier."""
         pd, mb = experiment.design("pd"), experiment.design("model-based")
         return cls(kp=pd.kp, kd=pd.kd, barrier=mb.barrier)
-
-    def law(self, plant: Any) -> BarrierPDLaw:
-        """The kernels' record."""
-        from nlinkbln._checks import gain_matrix
-
-        n = plant.n
-        arrays = (c_array(np.ones(n)), c_array(gain_matrix("kp", self.kp, n)), c_array(gain_matrix("kd", self.kd, n)))
-        bar = self.barrier.record(n)
-        return keep(_new_law(*arrays, bar), arrays, bar)
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:

@@ -39,12 +39,15 @@ from .barriers import LogBarrier, Quadratic, TanBarrier  # noqa: E402
 from .controllers import (
     Controller,
     GainWarning,
+    Law,
+    LawInput,
     ModelBased,
     OutputFeedback,
     PDGravity,
     StateFeedback,
+    register_controller,
 )
-from .deadzone import Deadzone, LinearDeadzone, NoDeadzone, NonlinearDeadzone
+from .deadzone import Deadzone, LinearDeadzone, NoDeadzone, NonlinearDeadzone, register_deadzone
 from .disturbance import Disturbance
 from .exceptions import (
     BoundExceeded,
@@ -62,7 +65,7 @@ from .result import SimulationResult
 from .robot import RobotModel, load_robot
 from .runtime import Runtime
 from .simulate import evaluate, simulate, validate_run
-from .trajectory import FunctionReference, Quintic, Reference, Sinusoid
+from .trajectory import FunctionReference, Quintic, Reference, Sinusoid, register_reference
 
 __version__ = "0.1.0"
 
@@ -76,6 +79,8 @@ __all__ = [
     "FunctionReference",
     "GainWarning",
     "HighGainObserver",
+    "Law",
+    "LawInput",
     "LinearDeadzone",
     "LogBarrier",
     "MeasurementError",
@@ -101,6 +106,9 @@ __all__ = [
     "__version__",
     "evaluate",
     "load_robot",
+    "register_controller",
+    "register_deadzone",
+    "register_reference",
     "simulate",
     "validate_run",
 ]

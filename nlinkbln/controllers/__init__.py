@@ -5,6 +5,7 @@ Each registers its CLI name with :func:`~nlinkbln.controllers.base.register_cont
 """
 
 from .base import CONTROLLERS, Controller, GainWarning, register_controller, resolve_controller
+from .law import Law, LawInput
 from .model_based import ModelBased, PDGravity
 from .rbf_blf import OutputFeedback, StateFeedback
 
@@ -12,6 +13,8 @@ __all__ = [
     "CONTROLLERS",
     "Controller",
     "GainWarning",
+    "Law",
+    "LawInput",
     "ModelBased",
     "OutputFeedback",
     "PDGravity",

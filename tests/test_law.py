@@ -1,0 +1,133 @@
+"""Issue 20.1 and 20.5: a controller written as a law (a function of named inputs and a dataclass
+of nb.Law) runs in the package's stage; the numbers are the built-in laws' own."""
+
+from __future__ import annotations
+
+import ast
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import pytest
+
+import nlinkbln as nb
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def model_based_law(x, p, z, tau, dz):  # type: ignore[no-untyped-def]
+    """Eq. (25) as ModelBased computes it, without the known disturbance: the wanted D(tau)
+    u = R - C e2 - K2 e2 - dV1/de1 (R = M alpha' + C q' + G), + d q' (damping); the package
+    saturates it at the effort and commands D^-1(u) (inverts_deadzone)."""
+    n = x.n
+    for i in range(n):
+        acc = x.R[i] - x.bar[i] + p.damping[i] * x.dq[i]
+        for j in range(n):
+            acc -= (p.K2[i, j] + x.C[i, j]) * x.e2[j]
+        tau[i] = acc
+
+
+@dataclass(frozen=True)
+class ModelBasedLaw(nb.Law):
+    k1: Any = 5.0
+    K2: Any = 5.0
+    damping: Any = 0.0
+    barrier: Any = field(default_factory=nb.LogBarrier)
+
+    compute = model_based_law
+    terms: ClassVar[str] = "rnea+coriolis"
+    inverts_deadzone: ClassVar[bool] = True
+
+    def parameters(self, n: int) -> dict[str, np.ndarray]:
+        return {"K2": self.matrix("K2", self.K2, n), "damping": self.vector("damping", self.damping, n)}
+
+
+def pd_alone(x, p, z, tau, dz):  # type: ignore[no-untyped-def]
+    for i in range(x.n):
+        tau[i] = -p.kp * x.e1[i] - p.kd[i] * (x.dq[i] - x.dqd[i]) + x.R[i] + x.C[i, i]  # R, C: zeros
+
+
+@dataclass(frozen=True)
+class PDAlone(nb.Law):
+    kp: float = 50.0
+    kd: Any = (5.0, 6.0)
+    barrier: Any = field(default_factory=nb.Quadratic)
+    compute = pd_alone
+
+    def parameters(self, n: int) -> dict[str, Any]:
+        return {"kp": self.kp, "kd": self.vector("kd", self.kd, n)}
+
+
+@pytest.mark.parametrize("robot", ["paper-2dof", "ur5"])
+@pytest.mark.parametrize("integrator", ["rk4", "adaptive"])
+def test_eq_25_written_as_a_law_is_the_model_based_controller(robot: str, integrator: str) -> None:
+    """The same law through the public interface and through the package's own kernel: the same
+    trajectory to 1e-9 rad on the paper arm and ur5 (nonlinear deadzone, RK4 and Dormand-Prince)."""
+    exp = nb.Experiment.for_robot(robot, controller="model-based")
+    plant, builtin, ref = exp.build()
+    plant = nb.Plant(plant.robot, deadzone=plant.deadzone, disturbance=nb.Disturbance.none())
+    builtin = nb.ModelBased(k1=builtin.k1, K2=builtin.K2, barrier=builtin.barrier, compensate_disturbance=False)
+    mine = ModelBasedLaw(k1=builtin.k1, K2=builtin.K2, damping=plant.robot.damping.tolist(), barrier=builtin.barrier)
+    kw: dict[str, Any] = {"integrator": integrator, "duration": 0.2}
+    if integrator == "rk4":
+        kw["dt"] = 1e-4
+    a, b = nb.simulate(plant, builtin, ref, **kw), nb.simulate(plant, mine, ref, **kw)
+    assert a.status == b.status == "completed"
+    assert a.q.shape == b.q.shape
+    np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(b.tau, a.tau, rtol=1e-9, atol=1e-9)
+
+
+def test_a_law_without_terms_reads_zeros_and_its_parameters_by_name() -> None:
+    """terms = "none": R and C are zeros; p.kp a number, p.kd a vector; k1 defaults to 1."""
+    plant = nb.Plant(nb.load_robot("paper-2dof"), deadzone=nb.NoDeadzone(), disturbance=nb.Disturbance.none())
+    q, dq = np.array([0.01, -0.02]), np.array([0.3, 0.1])
+    out = nb.evaluate(plant, PDAlone(), t=0.5, q=q, dq=dq)
+    qd, dqd, _ = nb.Sinusoid.paper()(0.5, 2)
+    np.testing.assert_allclose(out["tau"], -50.0 * (q - qd) - np.array([5.0, 6.0]) * (dq - dqd), rtol=1e-13)
+    np.testing.assert_allclose(out["e2"], dq - (-(q - qd) + dqd), rtol=1e-13)  # alpha with k1 = 1
+
+
+def test_a_law_that_returns_nan_ends_the_run_with_a_status() -> None:
+    def bad(x, p, z, tau, dz):  # type: ignore[no-untyped-def]
+        for i in range(x.n):
+            tau[i] = np.nan if x.t > 0.01 else 0.0
+
+    @dataclass(frozen=True)
+    class Bad(nb.Law):
+        barrier: Any = field(default_factory=nb.Quadratic)
+        compute = bad
+
+    r = nb.simulate(nb.Plant(nb.load_robot("paper-2dof")), Bad(), duration=0.1, integrator="rk4", dt=1e-3)
+    assert r.status in ("step_failed", "diverged") and "non-finite" in r.message and r.t[-1] < 0.02
+
+
+@pytest.mark.parametrize(
+    "attrs, message",
+    [
+        ({"compute": None}, "compute must be the law's function"),
+        ({"parameters": lambda self, n: {"w": np.zeros((2, 2, 2))}}, "parameter w has 3 dimensions"),
+        ({"parameters": lambda self, n: {"w": [np.nan]}}, "parameter w must be finite"),
+        ({"parameters": lambda self, n: {"_w": 1.0}}, "must be a Python identifier"),
+        ({"state": lambda self, n: {"s": (-1,)}}, "part 's' must map a name to a shape"),
+        ({"compute": staticmethod(lambda x, p, z, tau, dz: x.nope)}, "does not compile"),
+        ({"terms": "jacobian"}, "terms must be one of"),
+    ],
+)
+def test_a_law_that_breaks_the_interface_fails_in_one_line(attrs: dict[str, Any], message: str) -> None:
+    cls = dataclass(frozen=True)(type("Broken", (PDAlone,), dict(attrs)))
+    with pytest.raises(nb.ConfigurationError, match=message) as info:
+        nb.simulate(nb.Plant(nb.load_robot("paper-2dof")), cls(), duration=0.01, integrator="rk4", dt=1e-3)
+    assert "\n" not in str(info.value) and "Broken" in str(info.value)
+
+
+@pytest.mark.parametrize("name", ["custom_controller.py", "custom_reference.py"])
+def test_the_extension_examples_import_public_names_only(name: str) -> None:
+    """Issue 20.5: no nlinkbln._*, no numba, no structref in the examples that extend the package."""
+    tree = ast.parse((EXAMPLES / name).read_text())
+    mods = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    mods += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    assert "nlinkbln" in mods
+    assert not [m for m in mods if m.startswith(("nlinkbln.", "numba"))], mods
+    assert "structref" not in (EXAMPLES / name).read_text()
