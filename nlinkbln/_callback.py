@@ -28,7 +28,7 @@ from numba.extending import intrinsic
 from ._records import FP, IP, shift
 from .exceptions import ConfigurationError
 
-__all__ = ["Parameters", "call_address", "compile_callback", "pack_parameters"]
+__all__ = ["Parameters", "call_address", "class_function", "compile_callback", "pack_parameters"]
 
 
 @intrinsic
@@ -90,6 +90,15 @@ def pack_parameters(owner: str, params: dict[str, Any]) -> Parameters:
     flat = np.ascontiguousarray(np.concatenate(chunks) if chunks else np.zeros(1))
     hdr = np.ascontiguousarray(np.array(header if header else [0, 0, 0], dtype=np.int64))
     return Parameters(tuple(names), tuple(ndims), flat, hdr)
+
+
+def class_function(cls: type, name: str = "compute") -> Any:
+    """The function a class names as ``name`` (itself or a base), unwrapped from staticmethod; None if none."""
+    for klass in cls.__mro__:
+        if name in klass.__dict__:  # the nearest definition, even None
+            fn = klass.__dict__[name]
+            return fn.__func__ if isinstance(fn, (staticmethod, classmethod)) else fn
+    return None
 
 
 def _view(k: int, ndim: int) -> str:

@@ -126,6 +126,11 @@ def _parser() -> argparse.ArgumentParser:
         "--deadzone", metavar="KIND",
         help="input deadzone: paper, linear (the defaults' breakpoints), none, or module:Class for one of yours",
     )  # fmt: skip
+    s.add_argument(
+        "--reference", metavar="KIND",
+        help="reference trajectory: a registered kind (sinusoid, quintic, yours), or module:Class for one of yours; "
+        "the run then starts on it",
+    )  # fmt: skip
     s.add_argument("--disturbance", choices=["paper", "none"], help="external disturbance")
     s.add_argument(
         "--no-saturation",
@@ -353,6 +358,8 @@ def _experiment(args: argparse.Namespace) -> Any:
         exp = exp.with_bound(args.bound, constrained=False if args.unconstrained else None)
     if args.deadzone is not None:
         exp = dataclasses.replace(exp, deadzone=_deadzone(args.deadzone, exp.deadzone))
+    if getattr(args, "reference", None) is not None:
+        exp = dataclasses.replace(exp, reference=_reference(args.reference, exp), q0=None, dq0=None)
     if args.disturbance is not None:
         exp = dataclasses.replace(
             exp, disturbance=Disturbance.paper() if args.disturbance == "paper" else Disturbance.none()
@@ -373,6 +380,21 @@ def _deadzone(kind: str, current: Any) -> Any:
 
     cls = resolve_kind(kind, DEADZONES, Deadzone, "deadzone")
     return current if type(current) is cls else cls()
+
+
+def _reference(kind: str, exp: Any) -> Any:
+    """The reference ``--reference KIND`` names (a registered kind or ``module:Class``), fitted to
+    the experiment by the class's ``design_for``; the experiment's own when it is of that class."""
+    from ._serial import resolve_kind
+    from .trajectory import REFERENCES, Reference
+
+    cls = resolve_kind(kind, REFERENCES, Reference, "reference")
+    if type(exp.reference) is cls:
+        return exp.reference
+    ref = cls.design_for(exp)
+    if not isinstance(ref, Reference):
+        raise ConfigurationError(f"{cls.__name__}.design_for returned {ref!r:.60}, not a Reference")
+    return ref
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

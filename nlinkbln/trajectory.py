@@ -14,11 +14,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 from numba.experimental import structref
 
 from ._checks import as_tuple, check_kind, per_joint
-from ._records import FP, INT, Record, RecordProxy, address, c_array, keep
+from ._callback import call_address, class_function, compile_callback, pack_parameters
+from ._records import FP, INT, IP, Record, RecordProxy, address, c_array, c_int_array, keep
 from ._serial import register, registrar
 from .exceptions import ConfigurationError
 
@@ -27,9 +28,9 @@ __all__ = ["FunctionReference", "Quintic", "Reference", "Sinusoid"]
 RefTriple = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 #: reference kinds (ReferenceRecord.kind)
-REF_SINE, REF_QUINTIC, REF_EXTERNAL = 0, 1, 2
+REF_SINE, REF_QUINTIC, REF_EXTERNAL, REF_COMPILED = 0, 1, 2, 3
 #: the kinds the kernels dispatch on (a class with another kind is refused at construction)
-REF_KINDS = frozenset((REF_SINE, REF_QUINTIC, REF_EXTERNAL))
+REF_KINDS = frozenset((REF_SINE, REF_QUINTIC, REF_EXTERNAL, REF_COMPILED))
 
 
 @structref.register
@@ -43,16 +44,28 @@ class ReferenceRecord(RecordProxy):
 
 structref.define_boxing(ReferenceType, ReferenceRecord)
 REFERENCE_T = ReferenceType(
-    [("kind", INT), ("table", FP), ("rows", INT), ("cols", INT), ("external", FP)]  # table: (rows, cols)
-)
+    [
+        ("kind", INT), ("table", FP), ("rows", INT), ("cols", INT), ("external", FP),  # table: (rows, cols)
+        ("fn", INT), ("p", FP), ("hdr", IP),  # a compiled reference: its wrapper's address, its parameters
+    ]
+)  # fmt: skip
 
 
 @njit(cache=True)
-def _new_reference(kind, table, external):
+def _new_reference(kind, table, external, fn, p, hdr):
     r = structref.new(REFERENCE_T)
     r.kind, r.table, r.rows, r.cols = kind, address(table), table.shape[0], table.shape[1]
     r.external = address(external)
+    r.fn, r.p, r.hdr = fn, address(p), address(hdr)
     return r
+
+
+#: A compiled reference's wrapper: its C arguments, signature and body (see :mod:`nlinkbln._callback`).
+_HEAD = "t, n, qd, dqd, ddqd, p, hdr"
+_SIGNATURE = types.int64(types.float64, types.int64, FP, FP, FP, FP, IP)
+_BODY = """    _fn(t, P, carray(qd, n), carray(dqd, n), carray(ddqd, n))
+    return 0
+"""
 
 
 @njit(cache=True, inline="always")
@@ -90,6 +103,8 @@ def reference(ref, t, qd, dqd, ddqd):
             qd[i] = a + d * p
             dqd[i] = d * dp
             ddqd[i] = d * ddp
+    elif ref.kind == REF_COMPILED:  # a function of the user's, through its wrapper
+        call_address(ref.fn, (t, nc, qd, dqd, ddqd, ref.p, ref.hdr))
     else:  # (3, n), n columns of the table
         ext = ref.external
         n = nc
@@ -111,9 +126,22 @@ register_reference = registrar(REFERENCES)
 
 
 class Reference:
-    """Base of the references: ``ref(t, n)`` returns (q_d, q_d', q_d'') each of shape (n,)."""
+    """Base of the references: ``ref(t, n)`` returns (q_d, q_d', q_d'') each of shape (n,).
+
+    A reference of yours is one file: a function ``f(t, p, qd, dqd, ddqd)`` that writes q_d, q_d'
+    and q_d'' at t (numba compiles it; ``p`` is the named tuple of :meth:`parameters`), and a
+    frozen dataclass of this class that names it as ``compute``; register it with
+    ``@nb.register_reference("name")`` to select it as ``--reference name`` (or name it
+    ``module:Class``). See ``examples/custom_reference.py``.
+    """
 
     kind: int = REF_EXTERNAL
+    compute: Any = None
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "compute" in cls.__dict__ and cls.__dict__["compute"] is not None:
+            cls.kind = REF_COMPILED
 
     def __new__(cls, *args: Any, **kwargs: Any) -> Reference:
         check_kind(cls, REF_KINDS, "reference")
@@ -123,16 +151,40 @@ class Reference:
         """The parameter matrix the kernel reads."""
         return np.zeros((1, n))
 
+    def parameters(self, n: int) -> dict[str, Any]:
+        """A compiled reference's ``p``: name -> number, vector or matrix, for n joints."""
+        return {}
+
+    @classmethod
+    def design_for(cls, experiment: Any) -> Reference:
+        """This class's reference for an experiment's robot when it is selected by name
+        (``--reference NAME``); override it to fit the robot (its nominal pose, its ranges). The
+        default is the class's own defaults."""
+        return cls()
+
     def record(self, n: int, external: np.ndarray | None = None) -> ReferenceRecord:
         """The kernels' record for n joints; ``external``: the (3, n) buffer a Python reference
         writes q_d, q_d', q_d'' into (default: a new zeroed one)."""
         ext = np.zeros((3, n)) if external is None else external
         table = c_array(self.table(n))
-        return keep(_new_reference(self.kind, table, ext), table, ext)
+        fn, keep_fn = 0, None
+        if self.kind == REF_COMPILED:
+            owner = type(self).__name__
+            params = pack_parameters(owner, self.parameters(n))
+            keep_fn = compile_callback(class_function(type(self)), owner, params, _SIGNATURE, _HEAD, _BODY, {})
+            fn, p, hdr = keep_fn.address, params.flat, c_int_array(params.header)
+        else:
+            p, hdr = np.zeros(1), np.zeros(3, dtype=np.int64)
+        return keep(_new_reference(self.kind, table, ext, fn, p, hdr), table, ext, p, hdr, keep_fn)
 
     def __call__(self, t: float, n: int) -> RefTriple:
         out = np.zeros((3, n))
         _evaluate(self.record(n), float(t), out)
+        if self.kind == REF_COMPILED and not np.all(np.isfinite(out)):
+            raise ConfigurationError(
+                f"reference {type(self).__name__} is not finite at t = {float(t):g} s: "
+                f"q_d, q_d', q_d'' = {out.tolist()}; check its compute function and parameters"
+            )
         return out[0].copy(), out[1].copy(), out[2].copy()
 
     def sample(self, t: np.ndarray, n: int) -> RefTriple:

@@ -131,3 +131,64 @@ def test_the_extension_examples_import_public_names_only(name: str) -> None:
     assert "nlinkbln" in mods
     assert not [m for m in mods if m.startswith(("nlinkbln.", "numba"))], mods
     assert "structref" not in (EXAMPLES / name).read_text()
+
+
+def _example(name: str) -> Any:
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)  # type: ignore[union-attr]
+    return mod
+
+
+def test_a_compiled_reference_is_differentiated_consistently() -> None:
+    """The chirp of examples/custom_reference.py as the kernels sample it: q_d' and q_d'' are the
+    central differences of q_d and q_d' (to 1e-6 of their scale); the registry knows it as chirp."""
+    mod = _example("custom_reference")
+    ref = mod.Chirp(amplitude=(0.1, 0.2), offset=(0.3, -0.1), f0=0.2, f1=2.0, T=3.0)
+    assert nb.register_reference  # the decorator the example uses
+    from nlinkbln.trajectory import REFERENCES
+
+    assert REFERENCES["chirp"] is mod.Chirp
+    h = 1e-5
+    for t in (0.0, 0.7, 2.9, 4.1):
+        q, dq, ddq = ref(t, 2)
+        qp, dqp, _ = ref(t + h, 2)
+        qm, dqm, _ = ref(t - h, 2)
+        np.testing.assert_allclose(dq, (qp - qm) / (2 * h), rtol=0, atol=1e-6 * (1 + np.abs(dq).max()))
+        np.testing.assert_allclose(ddq, (dqp - dqm) / (2 * h), rtol=0, atol=1e-5 * (1 + np.abs(ddq).max()))
+    np.testing.assert_allclose(ref(0.0, 2)[0], [0.3, -0.1], atol=1e-15)
+    with pytest.raises(nb.ConfigurationError, match="Chirp T must be > 0"):
+        mod.Chirp(T=0.0)(0.0, 2)
+
+
+@pytest.mark.parametrize("robot", ["paper-2dof", "ur5"])
+def test_the_reference_example_runs_by_import_path_from_an_empty_folder(robot: str, tmp_path: Path) -> None:
+    """Copied into an empty folder, --reference custom_reference:Chirp runs in simulate; the result's
+    TOML names the class and a run from that TOML gives the same trajectory; the run's q_d is
+    the chirp's, at the robot's nominal pose (design_for)."""
+    import shutil
+    import subprocess
+    import sys
+
+    shutil.copy(EXAMPLES / "custom_reference.py", tmp_path / "custom_reference.py")
+    exe = Path(sys.executable).parent / "nlinkbln"
+    args = ["--robot", robot, "--reference", "custom_reference:Chirp", "--duration", "0.3", "--no-plots", "--quiet"]
+    run = subprocess.run([str(exe), "simulate", *args, "--out", "a"], cwd=tmp_path, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    r = nb.SimulationResult.load(tmp_path / "a" / "result.npz")
+    assert r.config["reference"]["type"] == "custom_reference:Chirp"
+    cfg = subprocess.run([str(exe), "simulate", *args, "--print-config"], cwd=tmp_path, capture_output=True, text=True)
+    assert cfg.returncode == 0 and 'type = "custom_reference:Chirp"' in cfg.stdout, cfg.stderr
+    (tmp_path / "run.toml").write_text(cfg.stdout)
+    again = subprocess.run([str(exe), "simulate", "--config", "run.toml", "--out", "b", "--no-plots", "--quiet"],
+                           cwd=tmp_path, capture_output=True, text=True)  # fmt: skip
+    assert again.returncode == 0, again.stderr
+    r2 = nb.SimulationResult.load(tmp_path / "b" / "result.npz")
+    np.testing.assert_array_equal(r2.q, r.q)
+    exp = nb.Experiment.for_robot(robot)
+    np.testing.assert_allclose(r.qd[0], exp.reference(0.0, r.q.shape[1])[0] * 0 + np.asarray(
+        getattr(exp.reference, "offset", 0.0), dtype=float), atol=1e-12)  # fmt: skip

@@ -40,7 +40,7 @@ import numpy as np
 from numba import njit, types
 from numba.experimental import structref
 
-from .._callback import call_address, compile_callback, pack_parameters
+from .._callback import call_address, class_function, compile_callback, pack_parameters
 from .._checks import gain_matrix, per_joint
 from .._integrate import NONFINITE, OK, RK4_FINISH, stage_c
 from .._records import FP, INT, IP, Record, RecordProxy, address, c_array, c_int_array, keep, shift
@@ -153,14 +153,6 @@ def law_finish(s, t, h, sys, law, R, C):
     return _call(s, t, h, sys, law)
 
 
-def _compute(cls: type) -> Any:
-    for klass in cls.__mro__:
-        if "compute" in klass.__dict__:
-            fn = klass.__dict__["compute"]
-            return fn.__func__ if isinstance(fn, (staticmethod, classmethod)) else fn
-    return None
-
-
 class Law(Controller):
     """Base of a controller written as a law (see the module docstring for the inputs).
 
@@ -249,7 +241,7 @@ class Law(Controller):
         n = plant.n
         if self.terms not in TERMS:
             raise ConfigurationError(f"{owner}.terms must be one of {', '.join(TERMS)}, got {self.terms!r}")
-        fn = _compute(type(self))
+        fn = class_function(type(self))
         if fn is None or not (inspect.isfunction(fn) or callable(fn)):
             raise ConfigurationError(f"{owner}.compute must be the law's function f(x, p, z, tau, dz), got {fn!r}")
         if not hasattr(self, "barrier"):
