@@ -63,6 +63,8 @@ def registrar(registry: dict[str, type]) -> Any:
     """``register(name)``, a class decorator that enters a class in ``registry`` under ``name``."""
 
     def register_as(name: str) -> Any:
+        """Class decorator: enter the class under ``name`` (``--deadzone NAME``, ``--reference NAME``)."""
+
         def deco(cls: type) -> type:
             registry[name] = cls
             return cls
