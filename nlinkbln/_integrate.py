@@ -6,7 +6,7 @@ but q'', which Pinocchio's ABA supplies next) and the generalized force u for AB
 with :func:`rk4_finish`; Dormand-Prince with :func:`dp_error` and :func:`dp_accept`.
 
 The workspace (:class:`WorkRecord`) also holds the stage's named outputs (``tau``, ``dtau``,
-``e1``, ``e2``, ``qd``, ``dqd``, ``x2``, ``fdis``, ``bar``: rows of ``out``, in the order of
+``e1``, ``e2``, ``qd``, ``dqd``, ``x2``, ``fdis``, ``bar``, ``ka``, ``kb``: rows of ``out``, in the order of
 :data:`OUTPUTS`) and ``rec``, their copy at the accepted state that a record keeps.
 """
 
@@ -23,7 +23,7 @@ from ._records import FP, INT, Record, RecordProxy, address, keep
 __all__ = ["OUTPUTS", "Workspace"]
 
 #: The named stage outputs, in the row order of ``out`` and ``rec``.
-OUTPUTS = ("tau", "dtau", "e1", "e2", "qd", "dqd", "x2", "fdis", "bar")
+OUTPUTS = ("tau", "dtau", "e1", "e2", "qd", "dqd", "x2", "fdis", "bar", "ka", "kb")
 N_OUT = len(OUTPUTS)
 
 #: integrators (WorkRecord.integrator)
@@ -91,7 +91,7 @@ WORK_T = WorkType(
         ("out", FP),  # (len(OUTPUTS), n): the stage's outputs
         ("rec", FP),  # their copy at the accepted state
         ("tau", FP), ("dtau", FP), ("e1", FP), ("e2", FP), ("qd", FP), ("dqd", FP),
-        ("x2", FP), ("fdis", FP), ("bar", FP),  # rows of out
+        ("x2", FP), ("fdis", FP), ("bar", FP), ("ka", FP), ("kb", FP),  # rows of out (ka, kb: -ka < e1 < kb)
         ("ddqd", FP), ("alpha", FP), ("dalpha", FP),  # q_d'', alpha (17), alpha'
     ]
 )  # fmt: skip
@@ -111,6 +111,7 @@ def _new_work(integrator, y0, ys, k, qp, u, tau_hold, out, rec, ddqd, alpha, dal
         address(out[4]),
     )
     r.dqd, r.x2, r.fdis, r.bar = address(out[5]), address(out[6]), address(out[7]), address(out[8])
+    r.ka, r.kb = address(out[9]), address(out[10])
     r.ddqd, r.alpha, r.dalpha = address(ddqd), address(alpha), address(dalpha)
     return r
 

@@ -28,6 +28,14 @@ __all__ = ["Loop", "Recorder", "bind_law", "entry_point"]
 
 DIVERGENCE_Q = K.DIVERGENCE_Q
 _E1 = K.OUTPUTS.index("e1")
+_KA, _KB = K.OUTPUTS.index("ka"), K.OUTPUTS.index("kb")
+
+
+def bound_ratio(e1: np.ndarray, ka: np.ndarray, kb: np.ndarray) -> np.ndarray:
+    """e1 over the bound of the side it is on: e1 / k_b for e1 > 0, -e1 / k_a otherwise (|e1|/b for
+    a symmetric barrier); >= 1 is outside."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(e1 > 0, e1 / kb, -e1 / ka)
 
 
 class Recorder:
@@ -40,6 +48,7 @@ class Recorder:
         self.y = np.zeros((m, 2 * n))
         self.out = np.zeros((m, len(K.OUTPUTS), n))
         self.blocks = controller.weight_blocks(n)
+        self.time_varying = bool(getattr(controller.barrier, "time_varying", False))
         self.wn = np.zeros((m, len(self.blocks)))
 
     def add_final(self, t: float, work: K.Workspace) -> None:
@@ -77,6 +86,8 @@ class Recorder:
             dq_hat=a["x2"],
             weight_norms=self.wn[:m].copy(),
             weight_names=[name for name, _ in self.blocks],
+            ka=a["ka"] if self.time_varying else None,
+            kb=a["kb"] if self.time_varying else None,
             **kw,
         )
 
@@ -199,6 +210,8 @@ class Loop:
         self.u = u = work.u
         self.e1_row = work.row("e1", recorded=False)
         self.aux_e1 = work.row("e1")
+        self.stage_bounds = (work.row("ka", recorded=False), work.row("kb", recorded=False))
+        self.rec_bounds = (work.row("ka"), work.row("kb"))
         self.bound = controller.bound(n)
         self.noise_dt = plant.disturbance.noise_dt if plant.disturbance.noise_std > 0 else 0.0
         refbuf = system.external
@@ -224,9 +237,10 @@ class Loop:
         self.model, self.data = pmodel, pdata  # the loops' own ABA calls integrate the true plant
 
     # ------------------------------------------------------------ diagnostics
-    def _worst_joint(self, e1: np.ndarray) -> tuple[str, float]:
-        """(joint name, |e1|/b) of the joint closest to (or past) its bound."""
-        r = np.abs(e1) / self.bound
+    def _worst_joint(self, e1: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[str, float]:
+        """(joint name, e1 over its bound) of the joint closest to (or past) its bound: |e1|/b, or
+        e1/k_b and -e1/k_a for a time-varying barrier (``bounds`` = (ka, kb), the rows of e1's sample)."""
+        r = bound_ratio(e1, *bounds) if bounds is not None else np.abs(e1) / self.bound
         i = int(np.nanargmax(np.where(np.isfinite(r), r, np.inf)))
         return self.robot.joint_names[i], float(r[i])
 
@@ -243,11 +257,16 @@ class Loop:
 
     def _violated_unconstrained(self, rec: Recorder) -> bool:
         """The last recorded sample is at or past the bound (and the run stops there)."""
-        return self.stop_unconstrained and bool(np.any(np.abs(self._last_e1(rec)) >= self.bound))
+        return self.stop_unconstrained and bool(np.any(bound_ratio(*self._last_e1_bounds(rec)) >= 1.0))
 
     @staticmethod
     def _last_e1(rec: Recorder) -> np.ndarray:
         return rec.out[rec.k - 1, _E1]
+
+    @staticmethod
+    def _last_e1_bounds(rec: Recorder) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        o = rec.out[rec.k - 1]
+        return o[_E1], o[_KA], o[_KB]
 
     # ------------------------------------------------------------------- RK4
     def run_rk4(self, nsteps: int, record_every: int, rec: Recorder) -> tuple[str, float, str]:
@@ -319,7 +338,7 @@ class Loop:
             if failed_stage:
                 status = "step_failed"
                 if flag & OUT:
-                    joint, ratio = self._worst_joint(self.e1_row)
+                    joint, ratio = self._worst_joint(self.e1_row, self.stage_bounds)
                     why = f"RK4 stage {failed_stage} put joint {joint!r} outside the barrier (|e1| = {ratio:.3g} b)"
                 else:
                     why = f"RK4 stage {failed_stage} overflowed (non-finite or beyond the divergence limits)"
@@ -328,7 +347,7 @@ class Loop:
                     f"use a smaller dt than {dt:g} s or the adaptive integrator"
                 )
             elif flag & OUT:
-                joint, ratio = self._worst_joint(self.aux_e1)
+                joint, ratio = self._worst_joint(self.aux_e1, self.rec_bounds)
                 status = "constraint_violated"
                 message = f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s"
             elif flag & NONF:
@@ -437,7 +456,7 @@ class Loop:
                             t = t_break if landing else t + h
                             self.accepted += 1
                             rec.add(t, work)
-                            joint, ratio = self._worst_joint(self.aux_e1)
+                            joint, ratio = self._worst_joint(self.aux_e1, self.rec_bounds)
                             return (
                                 "constraint_violated",
                                 t,
@@ -447,7 +466,7 @@ class Loop:
                     last_reject = True
                     if at_floor:
                         if flag & OUT:
-                            joint, ratio = self._worst_joint(self.e1_row)
+                            joint, ratio = self._worst_joint(self.e1_row, self.stage_bounds)
                             why = (
                                 f"every step down to {hmin:g} s puts joint {joint!r} outside the barrier "
                                 f"(|e1| = {ratio:.4g} b at a stage; the accepted state is inside): the error is being "
@@ -491,7 +510,8 @@ class Loop:
                         t_rec = k_rec * record_dt
                         if (f_rec & OUT and self.controller.constrained) or self._violated_unconstrained(rec):
                             t_hit = rec.t[rec.k - 1]
-                            joint, ratio = self._worst_joint(self._last_e1(rec))
+                            e1_, ka_, kb_ = self._last_e1_bounds(rec)
+                            joint, ratio = self._worst_joint(e1_, (ka_, kb_))
                             return (
                                 "constraint_violated",
                                 t_hit,

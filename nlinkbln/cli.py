@@ -72,6 +72,11 @@ def _per_joint_list(text: str) -> Any:
     return vals[0] if len(vals) == 1 else vals
 
 
+def _bound_arg(text: str) -> Any:
+    """``--bound``: numbers (see :func:`_per_joint_list`) or ``joint-limits``."""
+    return "joint-limits" if text.strip() == "joint-limits" else _per_joint_list(text)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors, like the rest of the CLI."""
 
@@ -119,7 +124,15 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--unconstrained", action="store_true", help="quadratic V1 instead of the log barrier (= --barrier quadratic)"
     )
-    s.add_argument("--bound", type=_per_joint_list, metavar="B", help="bound b on |e1| (one value or per joint)")
+    s.add_argument(
+        "--bound", type=_bound_arg, metavar="B",
+        help="bound b on |e1| (one value or per joint), or joint-limits: keep q inside the URDF's joint ranges "
+        "(a time-varying asymmetric barrier; joints without limits keep b)",
+    )  # fmt: skip
+    s.add_argument(
+        "--intersect-bound", type=_per_joint_list, metavar="B",
+        help="with --bound joint-limits: also keep |e1| within B (a smooth minimum of the range's sides and B)",
+    )  # fmt: skip
     s.add_argument("--k1", type=_per_joint_list, metavar="K", help="gains k_i of alpha (PD: kp)")
     s.add_argument("--k2", type=_per_joint_list, metavar="K", help="K2 = diag(K) (PD: kd)")
     s.add_argument(
@@ -354,7 +367,13 @@ def _experiment(args: argparse.Namespace) -> Any:
         raise ConfigurationError(f"--unconstrained is --barrier quadratic; it contradicts --barrier {args.barrier}")
     if args.barrier is not None:
         exp = exp.with_barrier(args.barrier)
-    if args.bound is not None or args.unconstrained:
+    if args.bound == "joint-limits":
+        if args.unconstrained:
+            raise ConfigurationError("--bound joint-limits is a constraint; it contradicts --unconstrained")
+        exp = exp.with_joint_limits(args.intersect_bound)
+    elif args.intersect_bound is not None:
+        raise ConfigurationError("--intersect-bound needs --bound joint-limits")
+    elif args.bound is not None or args.unconstrained:
         exp = exp.with_bound(args.bound, constrained=False if args.unconstrained else None)
     if args.deadzone is not None:
         exp = dataclasses.replace(exp, deadzone=_deadzone(args.deadzone, exp.deadzone))

@@ -237,9 +237,10 @@ class Experiment:
         )
         from .simulate import validate_run
 
+        controller = self.resolved_controller(robot)
         validate_run(
             plant,
-            self.controller,
+            controller,
             self.reference,
             duration=self.duration,
             dt=self.dt,
@@ -248,7 +249,36 @@ class Experiment:
             record_every=self.record_every,
             integrator=self.integrator,
         )
-        return plant, self.controller, self.reference
+        return plant, controller, self.reference
+
+    def resolved_controller(self, robot: RobotModel | None = None) -> Controller:
+        """The controller, with a barrier that reads the robot (the joint-limit barrier without
+        limits of its own: ``--bound joint-limits``) given the robot's URDF ranges."""
+        bar = self.controller.barrier
+        if hasattr(bar, "for_robot") and getattr(bar, "lower", 0) is None:
+            return self.controller.with_barrier(bar.for_robot(robot or self.load_robot()))
+        return self.controller
+
+    def with_joint_limits(self, within: Any = None) -> Experiment:
+        """The joint ranges of the URDF as the constraint (:class:`~nlinkbln.barriers.JointLimitBarrier`):
+        q stays strictly inside every limited joint's range; joints without limits keep the bound b.
+        ``within`` (a number or one per joint): also keep |e1| within it, by a smooth minimum
+        (``--intersect-bound``). The barrier weight is the current barrier's small-error action.
+
+        Raises:
+            ConfigurationError: For PD (its barrier only reports).
+        """
+        from .barriers import JointLimitBarrier
+
+        c = self.controller
+        if isinstance(c, PDGravity):
+            raise ConfigurationError(
+                "the pd controller has no barrier term; --bound joint-limits needs model-based, state-feedback, "
+                "output-feedback or a law of yours"
+            )
+        b = c.barrier.b if within is None else within
+        new = JointLimitBarrier(b=b, weight=c.barrier.log_weight(), intersect=within is not None)
+        return dataclasses.replace(self, controller=c.with_barrier(new))
 
     def run(self, *, progress: Any = None, robot: RobotModel | None = None) -> Any:
         """Simulate; returns the :class:`~nlinkbln.result.SimulationResult`."""

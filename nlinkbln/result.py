@@ -38,6 +38,8 @@ STATUSES = (
 EARLY_END = ("constraint_violated", "diverged", "step_too_small", "step_failed", "max_steps_reached")
 _FORMAT = "nlinkbln-result-1"
 _ARRAYS = ("t", "q", "dq", "qd", "dqd", "e1", "e2", "tau", "dtau", "fdis", "dq_hat", "weight_norms", "bound", "z_final")
+#: Arrays a result holds only for some runs (a time-varying barrier's k_a, k_b).
+_OPTIONAL = ("ka", "kb")
 
 
 def package_versions() -> dict[str, str]:
@@ -87,6 +89,8 @@ class SimulationResult:
         message: Why it stopped early ("" when completed).
         config: The full configuration (robot, plant, controller, reference, dt, ...).
         bound: The bound b (n,) on |e1|.
+        ka, kb: For a time-varying barrier (``--bound joint-limits``), the bounds -k_a < e1 < k_b at
+            every sample (m, n); None otherwise (then both are ``bound``).
         constrained: Whether the controller used the log barrier.
     """
 
@@ -104,6 +108,8 @@ class SimulationResult:
     weight_norms: np.ndarray
     bound: np.ndarray
     z_final: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    ka: np.ndarray | None = None
+    kb: np.ndarray | None = None
     weight_names: list[str] = field(default_factory=list)
     joint_names: list[str] = field(default_factory=list)
     status: str = "completed"
@@ -138,20 +144,35 @@ class SimulationResult:
             return np.full(self.n, np.nan)
         return np.sqrt(np.mean(self.e1[sel] ** 2, axis=0))
 
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(k_a, k_b) (m, n): the bounds -k_a < e1 < k_b at every sample (both b for a fixed bound)."""
+        if self.ka is not None and self.kb is not None:
+            return self.ka, self.kb
+        b = np.broadcast_to(self.bound, self.e1.shape)
+        return b, b
+
+    def bound_ratio(self) -> np.ndarray:
+        """e1 over the bound of its side at every sample (m, n): |e1|/b, or e1/k_b and -e1/k_a; >= 1 is outside."""
+        ka, kb = self.bounds()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(self.e1 > 0, self.e1 / kb, -self.e1 / ka)
+
     def violated(self) -> bool:
-        """True when |e1_i| >= b_i at any sample or the run stopped on the bound."""
-        return self.status == "constraint_violated" or bool(np.any(np.abs(self.e1) >= self.bound))
+        """True when e1 reached its bound (|e1_i| >= b_i, or -k_a, k_b) at any sample or the run stopped on it."""
+        return self.status == "constraint_violated" or bool(np.any(self.bound_ratio() >= 1.0))
 
     def first_violation_time(self) -> float | None:
-        """First sample time with |e1_i| >= b_i on some joint, or None."""
-        hit = np.any(np.abs(self.e1) >= self.bound, axis=1)
+        """First sample time with e1 at or past its bound on some joint, or None."""
+        hit = np.any(self.bound_ratio() >= 1.0, axis=1)
         if np.any(hit):
             return float(self.t[np.argmax(hit)])
         return self.t_end if self.status == "constraint_violated" else None
 
     def min_barrier_margin(self) -> np.ndarray:
-        """min_t (b_i - |e1_i|) per joint (n,); negative where the bound was crossed."""
-        return (self.bound - np.abs(self.e1)).min(axis=0)
+        """min_t (b_i - |e1_i|) per joint (n,) (k_b - e1 or k_a + e1, the side e1 is on, for a
+        time-varying barrier); negative where the bound was crossed."""
+        ka, kb = self.bounds()
+        return np.where(self.e1 > 0, kb - self.e1, ka + self.e1).min(axis=0)
 
     def max_abs_tau(self) -> np.ndarray:
         """max_t |tau_i| per joint (n,) [N m]."""
@@ -249,6 +270,7 @@ class SimulationResult:
             "metrics": self.summary(),
         }
         arrays = {name: np.asarray(getattr(self, name)) for name in _ARRAYS}
+        arrays.update({name: np.asarray(getattr(self, name)) for name in _OPTIONAL if getattr(self, name) is not None})
         arrays["meta_json"] = np.array(json.dumps(meta, allow_nan=True))
         write_atomic(path, lambda fh: np.savez_compressed(fh, **arrays))  # type: ignore[arg-type]
         return path
@@ -268,7 +290,7 @@ class SimulationResult:
                 if "meta_json" not in z.files:
                     raise ResultFileError(f"{path} is an .npz file but not an nlinkbln result (no meta_json)")
                 meta = json.loads(str(z["meta_json"]))
-                arrays = {name: z[name] for name in _ARRAYS if name in z.files}
+                arrays = {name: z[name] for name in _ARRAYS + _OPTIONAL if name in z.files}
         except (OSError, EOFError, ValueError, zipfile.BadZipFile, json.JSONDecodeError, zlib.error) as exc:
             raise ResultFileError(f"{path} is not a readable nlinkbln result ({type(exc).__name__}: {exc})") from None
         if meta.get("format") != _FORMAT:

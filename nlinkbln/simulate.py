@@ -77,7 +77,9 @@ def validate_run(
     dq0 = np.zeros(n) if dq0 is None else per_joint("dq0", dq0, n)
     bound = controller.bound(n)
     e10 = q0 - qd0
-    if controller.constrained and np.any(np.abs(e10) >= bound):
+    if getattr(controller.barrier, "time_varying", False):
+        _check_inside_limits(robot, controller.barrier, reference, q0, duration)
+    elif controller.constrained and np.any(np.abs(e10) >= bound):
         i = int(np.argmax(np.abs(e10) / bound))
         raise ConfigurationError(
             f"initial error |e1| = {abs(e10[i]):.4g} on joint {robot.joint_names[i]!r} is not below the bound "
@@ -108,6 +110,48 @@ def validate_run(
         warnings.simplefilter("ignore", GainWarning)
         build_system(plant, controller, reference, duration=duration)  # gains, networks, lengths
     return reference, duration, dt, q0, dq0, record_every
+
+
+#: The reference is checked against the joint ranges at this interval (or finer, on short runs) [s].
+LIMIT_CHECK_DT = 1e-3
+
+
+def _check_inside_limits(robot: Any, barrier: Any, reference: Reference, q0: np.ndarray, duration: float) -> None:
+    """A time-varying barrier on the joint ranges: q0 and the reference over [0, duration] strictly
+    inside every limited joint's range (sampled every :data:`LIMIT_CHECK_DT`), else one line naming
+    the joint and the time."""
+    n = robot.n
+    lo, hi = barrier.limits(n)
+    names = robot.joint_names
+    bad = np.flatnonzero(~((q0 > lo) & (q0 < hi)))
+    if bad.size:
+        i = int(bad[0])
+        raise ConfigurationError(
+            f"q0 = {q0[i]:.6g} on joint {names[i]!r} is not inside its range ({lo[i]:.6g}, {hi[i]:.6g}); "
+            "the joint-limit barrier needs every joint to start strictly inside"
+        )
+    m = int(min(200_000, max(2001, np.ceil(duration / LIMIT_CHECK_DT) + 1)))
+    ts = np.linspace(0.0, duration, m)
+    qd = reference.sample(ts, n)[0]
+    ka, kb = barrier.bounds(qd)
+    out = (ka <= 0) | (kb <= 0)
+    if np.any(out):
+        k, i = (int(v) for v in np.argwhere(out)[0])
+        side = "lower" if ka[k, i] <= 0 else "upper"
+        lim = lo[i] if side == "lower" else hi[i]
+        raise ConfigurationError(
+            f"the reference leaves joint {names[i]!r}'s range at t = {ts[k]:.4g} s (q_d = {qd[k, i]:.6g}, {side} limit "
+            f"{lim:.6g}); with the joint-limit barrier q_d must stay strictly inside [{lo[i]:.6g}, {hi[i]:.6g}]"
+        )
+    ka0, kb0 = barrier.bounds(qd[0])
+    e10 = q0 - qd[0]
+    outside = np.flatnonzero((e10 >= kb0) | (-e10 >= ka0))
+    if outside.size:  # only with intersect: the tracking bound is tighter than the range
+        i = int(outside[0])
+        raise ConfigurationError(
+            f"initial error e1 = {e10[i]:.4g} on joint {names[i]!r} is not inside (-k_a, k_b) = "
+            f"({-ka0[i]:.4g}, {kb0[i]:.4g}); start on the reference or raise the intersected bound"
+        )
 
 
 #: The most fixed steps a run may take (RK4 at 10 us a step: under 20 minutes).

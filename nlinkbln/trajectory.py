@@ -115,6 +115,12 @@ def reference(ref, t, qd, dqd, ddqd):
 
 
 @njit(cache=True)
+def _sample(ref, ts, out):
+    for k in range(ts.size):
+        reference(ref, ts[k], address(out[0, k]), address(out[1, k]), address(out[2, k]))
+
+
+@njit(cache=True)
 def _evaluate(ref, t, out):
     reference(ref, t, address(out[0]), address(out[1]), address(out[2]))
 
@@ -189,6 +195,14 @@ class Reference:
 
     def sample(self, t: np.ndarray, n: int) -> RefTriple:
         """Evaluate at many times: three arrays of shape (len(t), n)."""
+        if self.kind != REF_EXTERNAL:
+            ts = np.ascontiguousarray(np.asarray(t, dtype=float).ravel())
+            out = np.zeros((3, ts.size, n))
+            _sample(self.record(n), ts, out)
+            if self.kind == REF_COMPILED and not np.all(np.isfinite(out)):
+                k = int(np.flatnonzero(~np.all(np.isfinite(out), axis=(0, 2)))[0])
+                self(float(ts[k]), n)  # raises, naming the time
+            return out[0], out[1], out[2]
         vals = [self(float(ti), n) for ti in np.asarray(t, dtype=float)]
         return tuple(np.array([v[k] for v in vals]).reshape(len(vals), n) for k in range(3))  # type: ignore[return-value]
 

@@ -7,8 +7,9 @@ names ``--barrier`` and TOML accept to the classes.
 """
 
 from .base import BARRIERS, Barrier
+from .joint_limits import JointLimitBarrier
 from .log import LogBarrier
 from .quadratic import Quadratic
 from .tan import TanBarrier
 
-__all__ = ["BARRIERS", "Barrier", "LogBarrier", "Quadratic", "TanBarrier"]
+__all__ = ["BARRIERS", "Barrier", "JointLimitBarrier", "LogBarrier", "Quadratic", "TanBarrier"]

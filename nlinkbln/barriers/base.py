@@ -9,7 +9,7 @@ from numba import njit
 from numba.experimental import structref
 
 from .._checks import as_tuple, check_kind, per_joint
-from .._records import FP, INT, Record, RecordProxy, address, c_array, keep
+from .._records import FLOAT, FP, INT, Record, RecordProxy, address, c_array, keep
 from ..exceptions import ConfigurationError
 
 __all__ = ["BARRIERS", "Barrier", "BarrierRecord", "register_barrier"]
@@ -25,13 +25,19 @@ class BarrierRecord(RecordProxy):
 
 
 structref.define_boxing(BarrierType, BarrierRecord)
-BARRIER_T = BarrierType([("kind", INT), ("b", FP), ("weight", FP)])
+BARRIER_T = BarrierType(
+    [
+        ("kind", INT), ("b", FP), ("weight", FP),
+        ("lo", FP), ("hi", FP), ("beta", FLOAT), ("intersect", INT),  # a time-varying barrier's (joint_limits)
+    ]
+)  # fmt: skip
 
 
 @njit(cache=True)
-def _new_barrier(kind, b, weight):
+def _new_barrier(kind, b, weight, lo, hi, beta, intersect):
     r = structref.new(BARRIER_T)
     r.kind, r.b, r.weight = kind, address(b), address(weight)
+    r.lo, r.hi, r.beta, r.intersect = address(lo), address(hi), beta, intersect
     return r
 
 
@@ -62,6 +68,8 @@ class Barrier:
     key: ClassVar[str]
     #: True when V1 is infinite at |e1_i| = b_i (the controller then keeps |e1| < b).
     constrained: ClassVar[bool]
+    #: True when the bounds move with the reference (-k_a(t) < e1 < k_b(t): results record them).
+    time_varying: ClassVar[bool] = False
     b: Any
     weight: Any
 
@@ -92,7 +100,13 @@ class Barrier:
     def record(self, n: int) -> BarrierRecord:
         """The kernels' record for n joints."""
         arrays = (c_array(self.bound(n)), c_array(self.weights(n)))
-        return keep(_new_barrier(self.kind, *arrays), arrays)
+        lo, hi, beta, intersect = self._extra(n)
+        lo, hi = c_array(lo), c_array(hi)
+        return keep(_new_barrier(self.kind, *arrays, lo, hi, beta, intersect), arrays, lo, hi)
+
+    def _extra(self, n: int) -> tuple[np.ndarray, np.ndarray, float, int]:
+        """The record's fields of a time-varying barrier (lower, upper, beta, intersect); none here."""
+        return np.zeros(n), np.zeros(n), 0.0, 0
 
     @classmethod
     def from_log_weight(cls, b: Any, weight: Any) -> Barrier:

@@ -5,17 +5,18 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from . import log, quadratic, tan
+from . import joint_limits, log, quadratic, tan
 
 #: the kinds the dispatch below has a branch for (a barrier of another kind is refused at construction)
-KINDS = frozenset((log.KIND, tan.KIND, quadratic.KIND))
+KINDS = frozenset((log.KIND, tan.KIND, quadratic.KIND, joint_limits.KIND))
 
 
 @njit(cache=True, inline="always")
 def barrier_term(bar, i, e1):
-    """(dV1/de1_i, inside) of joint i: the term the laws (25), (28), (54) subtract."""
+    """(dV1/de1_i, inside) of joint i: the term the laws (25), (28), (54) subtract (a time-varying
+    barrier's at its symmetric bound b: the stage computes its own in ``errors``)."""
     k = bar.kind
-    if k == log.KIND:
+    if k == log.KIND or k == joint_limits.KIND:
         return log.term(e1, bar.b[i], bar.weight[i])
     if k == tan.KIND:
         return tan.term(e1, bar.b[i], bar.weight[i])
@@ -26,7 +27,7 @@ def barrier_term(bar, i, e1):
 def barrier_value(bar, i, e1):
     """V1's share of joint i."""
     k = bar.kind
-    if k == log.KIND:
+    if k == log.KIND or k == joint_limits.KIND:
         return log.value(e1, bar.b[i], bar.weight[i])
     if k == tan.KIND:
         return tan.value(e1, bar.b[i], bar.weight[i])

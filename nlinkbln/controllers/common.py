@@ -6,6 +6,7 @@ from numba import njit
 
 from .._integrate import OK, OUTSIDE_BARRIER, begin_stage, stage_c
 from .._records import shift
+from ..barriers import joint_limits
 from ..barriers.kernels import barrier_term
 from ..trajectory import reference
 
@@ -16,13 +17,39 @@ __all__ = ["errors", "prepare", "prepare_stage"]
 def errors(work, ref, law, t, q, x2):
     """q_d, q_d', q_d'' at t, then e1 (12), alpha (17), alpha' (READING.md), e2 (13) and the
     barrier term dV1/de1 into the workspace's rows, from q and the velocity x2 the law uses
-    (pointers; ``law.k1``, ``law.barrier``). Returns OUTSIDE_BARRIER if a joint is outside its domain."""
+    (pointers; ``law.k1``, ``law.barrier``), and the bounds -k_a < e1 < k_b (rows ka, kb; both b
+    for a symmetric barrier). A time-varying barrier (:mod:`~nlinkbln.barriers.joint_limits`)
+    widens alpha's gain by kbar(t). Returns OUTSIDE_BARRIER if a joint is outside its domain."""
     qd, dqd, ddqd = work.qd, work.dqd, work.ddqd
     reference(ref, t, qd, dqd, ddqd)
     e1r, e2r, alr, dalr, bar = work.e1, work.e2, work.alpha, work.dalpha, work.bar
+    kar, kbr = work.ka, work.kb
     k1 = law.k1
     barrier = law.barrier
     flag = OK
+    if barrier.kind == joint_limits.KIND:
+        lo, hi, bb, inter = barrier.lo, barrier.hi, barrier.b, barrier.intersect
+        for i in range(work.n):
+            ka, dka, ddka = joint_limits.side(qd[i], dqd[i], ddqd[i], lo[i], 1.0, bb[i], inter)
+            kb, dkb, ddkb = joint_limits.side(qd[i], dqd[i], ddqd[i], hi[i], -1.0, bb[i], inter)
+            e1 = q[i] - qd[i]
+            if ka > joint_limits.TOUCH and kb > joint_limits.TOUCH:
+                kbar, dkbar = joint_limits.gain(ka, dka, ddka, kb, dkb, ddkb, barrier.beta)
+                v, inside = joint_limits.term(e1, ka, kb, barrier.weight[i])
+            else:  # the reference reached the limit: no domain left
+                kbar, dkbar, v, inside = 0.0, 0.0, 0.0, False
+            g = k1[i] + kbar
+            al = -(g * e1 - dqd[i])
+            e1r[i] = e1
+            alr[i] = al
+            dalr[i] = -g * (x2[i] - dqd[i]) - dkbar * e1 + ddqd[i]
+            e2r[i] = x2[i] - al
+            if not inside:
+                flag = OUTSIDE_BARRIER
+            bar[i] = v
+            kar[i] = ka
+            kbr[i] = kb
+        return flag
     for i in range(work.n):
         e1 = q[i] - qd[i]
         al = -(k1[i] * e1 - dqd[i])
@@ -34,6 +61,8 @@ def errors(work, ref, law, t, q, x2):
         if not inside:
             flag = OUTSIDE_BARRIER
         bar[i] = v
+        kar[i] = barrier.b[i]
+        kbr[i] = barrier.b[i]
     return flag
 
 

@@ -1,0 +1,243 @@
+"""The joint range as the constraint: an asymmetric, time-varying log barrier (Tee, Ren, Ge 2011).
+
+The paper bounds |e1_i| < b. This barrier keeps instead
+
+    -k_a,i(t) < e1_i < k_b,i(t),    k_a = q_d - lower,   k_b = upper - q_d,
+
+so that q = q_d + e1 stays strictly inside the joint's range [lower, upper] (K. P. Tee, B. Ren,
+S. S. Ge, "Control of nonlinear systems with time-varying output constraints", Automatica
+47(11), 2011). A joint without finite limits (continuous) keeps the symmetric bound b; with
+``intersect``, every finite side is also kept within b by a smooth minimum (below).
+
+The barrier, per joint (kappa the weight, p = 1 when e1 > 0, else 0):
+
+    V1 = kappa p/2 ln(k_b^2 / (k_b^2 - e1^2)) + kappa (1 - p)/2 ln(k_a^2 / (k_a^2 - e1^2)),
+
+and along e1' = e2 + alpha - q_d':  V1' = kappa e1 / (k^2 - e1^2) (e1' - e1 k'/k), k the side e1
+is on. With the virtual control (17) widened by a time-varying gain,
+
+    alpha = -(k1 + kbar(t)) e1 + q_d',   kbar = sqrt((k_a'/k_a)^2 + (k_b'/k_b)^2 + beta),
+
+kbar + k'/k >= 0 on either side, so V1' <= -k1 kappa e1^2 / (k^2 - e1^2) + term e2, with the term
+kappa e1 / (k^2 - e1^2) that every law subtracts (as it does dV1/de1 of eq. (15)): the proof of
+Theorem 1 goes through, and the laws (25), (28), (54) keep their form. alpha' (the laws' M alpha'
+and the networks' input) gains -kbar' e1; k_a, k_b and their derivatives come from q_d, q_d',
+q_d'' (k_a' = q_d', k_a'' = q_d''), so kbar' needs nothing beyond the reference.
+
+The smooth minimum of a side k with the bound b: s = (k^-P + b^-P)^(-1/P) (P = :data:`SMOOTH_P`),
+below both, within a factor 2^(-1/P) = 0.917 of the smaller, and smooth while k > 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from .._checks import as_tuple
+from .._serial import register
+from ..exceptions import ConfigurationError
+from .base import Barrier, register_barrier
+
+KIND = 3
+#: The exponent of the smooth minimum with b (``intersect``).
+SMOOTH_P = 8.0
+#: A side closer to its limit than this [rad or m] counts as "outside" (the reference touched it).
+TOUCH = 1e-12
+
+
+@njit(cache=True, inline="always")
+def smooth_min(k, dk, ddk, b):
+    """(s, s', s'') of s = (k^-P + b^-P)^(-1/P) for a side k(t) > 0 and a constant b > 0."""
+    P = SMOOTH_P
+    u = k ** (-P) + b ** (-P)
+    s = u ** (-1.0 / P)
+    r = s / k
+    rp = r**P
+    ds = rp * r * dk
+    dds = (P + 1.0) * rp * (ds * k - s * dk) / (k * k) * dk + rp * r * ddk
+    return s, ds, dds
+
+
+@njit(cache=True, inline="always")
+def side(q_d, dq_d, ddq_d, limit, sign, b, intersect):
+    """(k, k', k'') of one side: k = sign (q_d - limit) (sign +1 for the lower limit, -1 for the
+    upper), or b when the limit is not finite; with ``intersect`` the smooth minimum with b."""
+    if not math.isfinite(limit):
+        return b, 0.0, 0.0
+    k, dk, ddk = sign * (q_d - limit), sign * dq_d, sign * ddq_d
+    if intersect == 1 and k > TOUCH:
+        return smooth_min(k, dk, ddk, b)
+    return k, dk, ddk
+
+
+@njit(cache=True, inline="always")
+def gain(ka, dka, ddka, kb, dkb, ddkb, beta):
+    """(kbar, kbar') with kbar = sqrt((k_a'/k_a)^2 + (k_b'/k_b)^2 + beta)."""
+    ra, rb = dka / ka, dkb / kb
+    dra = (ddka * ka - dka * dka) / (ka * ka)
+    drb = (ddkb * kb - dkb * dkb) / (kb * kb)
+    kbar = math.sqrt(ra * ra + rb * rb + beta)
+    return kbar, (ra * dra + rb * drb) / kbar
+
+
+@njit(cache=True, inline="always")
+def term(e1, ka, kb, kappa):
+    """(kappa e1 / (k^2 - e1^2), inside) with k = k_b for e1 > 0, k_a otherwise."""
+    k = kb if e1 > 0.0 else ka
+    den = k * k - e1 * e1
+    if den <= 0.0 or k <= 0.0:
+        return kappa * e1 / 1e-300, False
+    return kappa * (e1 / den), True
+
+
+@njit(cache=True, inline="always")
+def value(e1, ka, kb, kappa):
+    """kappa / 2 ln(k^2 / (k^2 - e1^2)), k the side e1 is on; inf outside."""
+    k = kb if e1 > 0.0 else ka
+    den = k * k - e1 * e1
+    if den <= 0.0 or k <= 0.0:
+        return math.inf
+    return 0.5 * kappa * math.log(k * k / den)
+
+
+@register
+@register_barrier("joint-limits")
+@dataclass(frozen=True)
+class JointLimitBarrier(Barrier):
+    """The joint range as the constraint (see the module docstring): q stays in (lower, upper).
+
+    On the command line ``--bound joint-limits`` (and in TOML a ``[controller.barrier]`` table of
+    ``type = "JointLimitBarrier"`` without ``lower``/``upper``) reads the limits from the URDF.
+
+    Attributes:
+        lower, upper: The range per joint [rad or m]; +-inf (or None: the URDF's, filled by an
+            Experiment) for a joint without limits, which keeps the symmetric bound b.
+        b: The symmetric bound on |e1| of joints without limits, and the tracking bound of
+            ``intersect`` [rad or m].
+        weight: kappa_i, as for :class:`~nlinkbln.barriers.LogBarrier`.
+        intersect: Also keep e1 within b on every limited side (a smooth minimum of the two).
+        beta: The floor of kbar^2 [1/s^2] (> 0: kbar stays differentiable); it adds sqrt(beta) to k1
+            on a reference at rest.
+    """
+
+    lower: Any = None
+    upper: Any = None
+    b: Any = 0.005
+    weight: Any = 1.0
+    intersect: bool = False
+    beta: float = 1e-4
+    kind = KIND
+    constrained = True
+    time_varying = True
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("lower", "upper"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, as_tuple(v))
+        if not (isinstance(self.beta, (int, float)) and math.isfinite(self.beta) and self.beta > 0):
+            raise ConfigurationError(f"JointLimitBarrier beta must be a number > 0 [1/s^2], got {self.beta!r}")
+        if (self.lower is None) != (self.upper is None):
+            raise ConfigurationError("JointLimitBarrier needs both lower and upper, or neither (the URDF's)")
+        if self.lower is not None:
+            lo, hi = np.asarray(self.lower, dtype=float), np.asarray(self.upper, dtype=float)
+            if lo.shape != hi.shape or np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo >= hi):
+                raise ConfigurationError(
+                    f"JointLimitBarrier needs lower < upper on every joint, got lower = {self.lower!r}, upper = {self.upper!r}"
+                )
+
+    @classmethod
+    def from_robot(cls, robot: Any, b: Any = 0.005, weight: Any = 1.0, *, intersect: bool = False) -> JointLimitBarrier:
+        """The robot's URDF ranges (continuous joints: +-inf, so they keep b)."""
+        return cls(lower=tuple(robot.lower_limits.tolist()), upper=tuple(robot.upper_limits.tolist()),
+                   b=b, weight=weight, intersect=intersect)  # fmt: skip
+
+    @classmethod
+    def from_log_weight(cls, b: Any, weight: Any) -> JointLimitBarrier:  # noqa: D102
+        return cls(b=b, weight=weight)
+
+    def as_kind(self, constrained: bool, b: Any = None) -> Barrier:
+        """This barrier (its limits and options kept; b replaced when given) or the quadratic."""
+        import dataclasses
+
+        from .quadratic import Quadratic
+
+        if not constrained:
+            return Quadratic.from_log_weight(self.b if b is None else b, self.weight)
+        return self if b is None else dataclasses.replace(self, b=b)
+
+    def for_robot(self, robot: Any) -> JointLimitBarrier:
+        """This barrier with the robot's ranges when it has none of its own."""
+        if self.lower is not None:
+            return self
+        return type(self).from_robot(robot, self.b, self.weight, intersect=self.intersect)
+
+    def limits(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) as (n,) arrays.
+
+        Raises:
+            ConfigurationError: No limits (build it with :meth:`from_robot`, or through an
+                Experiment, which reads the URDF), or not n of them.
+        """
+        if self.lower is None:
+            raise ConfigurationError(
+                "JointLimitBarrier has no lower/upper limits; build it with JointLimitBarrier.from_robot(robot) or "
+                "run it through an Experiment (--bound joint-limits), which reads them from the URDF"
+            )
+        lo, hi = np.asarray(self.lower, dtype=float).ravel(), np.asarray(self.upper, dtype=float).ravel()
+        if lo.size != n:
+            raise ConfigurationError(f"JointLimitBarrier has {lo.size} limits but the robot has {n} joints")
+        return lo, hi
+
+    def bounds(self, qd: Any, dqd: Any = None, ddqd: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """(k_a, k_b) for reference samples q_d of shape (n,) or (m, n) (the derivatives only
+        matter with ``intersect``, where they do not change k: pass them or not)."""
+        qd = np.asarray(qd, dtype=float)
+        lo, hi = self.limits(qd.shape[-1])
+        b = self.bound(qd.shape[-1])
+        ka = np.where(np.isfinite(lo), qd - lo, b)
+        kb = np.where(np.isfinite(hi), hi - qd, b)
+        if self.intersect:
+            P = SMOOTH_P
+            sm = lambda k: np.where(k > TOUCH, (np.maximum(k, TOUCH) ** -P + b**-P) ** (-1 / P), k)  # noqa: E731
+            ka = np.where(np.isfinite(lo), sm(ka), ka)
+            kb = np.where(np.isfinite(hi), sm(kb), kb)
+        return ka, kb
+
+    def _extra(self, n: int) -> tuple[np.ndarray, np.ndarray, float, int]:
+        lo, hi = self.limits(n)
+        return lo, hi, float(self.beta), 1 if self.intersect else 0
+
+    def term(self, e1: Any, ka: Any = None, kb: Any = None) -> np.ndarray:  # type: ignore[override]
+        """The law's term kappa e1 / (k^2 - e1^2), k = k_b for e1 > 0 and k_a otherwise (arrays
+        broadcast with e1; by default both b).
+
+        Raises:
+            ConfigurationError: e1 outside (-k_a, k_b).
+        """
+        e = np.asarray(e1, dtype=float)
+        n = e.shape[-1] if e.ndim else 1
+        b = self.bound(n)
+        ka = b if ka is None else np.asarray(ka, dtype=float)
+        kb = b if kb is None else np.asarray(kb, dtype=float)
+        k = np.where(e > 0, kb, ka)
+        if np.any(np.abs(e) >= k):
+            raise ConfigurationError(f"e1 = {e.tolist()} is outside (-k_a, k_b) = ({(-ka).tolist()}, {kb.tolist()})")
+        return self.weights(n) * e / (k * k - e * e)
+
+    def value(self, e1: Any, ka: Any = None, kb: Any = None) -> np.ndarray:  # type: ignore[override]
+        """V1 summed over the joints (last axis); +inf outside (-k_a, k_b)."""
+        e = np.asarray(e1, dtype=float)
+        n = e.shape[-1] if e.ndim else 1
+        b = self.bound(n)
+        ka = b if ka is None else np.asarray(ka, dtype=float)
+        kb = b if kb is None else np.asarray(kb, dtype=float)
+        k = np.broadcast_to(np.where(e > 0, kb, ka), e.shape)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            v = np.where(np.abs(e) < k, 0.5 * self.weights(n) * np.log(k * k / (k * k - e * e)), np.inf)
+        return v.sum(axis=-1)
