@@ -26,7 +26,7 @@ from numba.experimental import structref
 
 from . import _integrate as K
 from ._checks import per_joint, positive_scalar
-from ._loop import bind_law
+from ._loop import bind_law, bound_ratio
 from ._loop import entry_point as _entry_point
 from ._records import FLOAT, FP, INT, IP, Record, RecordProxy, address, keep, shift
 from ._system import build_system
@@ -248,7 +248,6 @@ class Runtime:
         self._t: float | None = None
         self._external = self.reference.kind == REF_EXTERNAL
         self._e1_stage = work.row("e1", recorded=False)
-        self._bound = controller.bound(n)
 
     @classmethod
     def from_experiment(cls, experiment: Any, dt: float, *, hold: str = "midpoint", on_bound: str = "raise") -> Runtime:
@@ -332,14 +331,14 @@ class Runtime:
     def _leave_bound(self, t: float, te: float) -> None:
         """e1 is outside the domain: raise, or evaluate the law with e1 projected into it."""
         e1 = self._e1_stage
-        ratio = np.abs(e1) / self._bound
+        ka, kb = self.work.row("ka", recorded=False), self.work.row("kb", recorded=False)
+        ratio = bound_ratio(e1, ka, kb)
         i = int(np.nanargmax(np.where(np.isfinite(ratio), ratio, np.inf)))
         if self.on_bound == "raise":
             raise BoundExceeded(self.plant.robot.joint_names[i], t, float(ratio[i]))
         self.exits += 1
         y0, n = self.work.y0, self.n
-        lim = (1.0 - 1e-3) * self._bound
-        y0[:n] += np.clip(e1, -lim, lim) - e1  # q_d + the projected e1 (e1 as the law forms it)
+        y0[:n] += np.clip(e1, -(1.0 - 1e-3) * ka, (1.0 - 1e-3) * kb) - e1  # q_d + the projected e1 (e1 as the law forms it)
         self._evaluate(te)
 
     # ----------------------------------------------------------------- its state

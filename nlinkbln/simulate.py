@@ -230,7 +230,8 @@ def evaluate(
 
     Returns:
         A dict with ``tau``, ``dtau`` (D(tau)), ``e1``, ``e2``, ``barrier`` (the term
-        e1/(b^2 - e1^2) or e1), ``qd``, ``dqd``, ``fdis``, ``ddq`` (the plant's q'') and ``zdot``.
+        e1/(b^2 - e1^2) or e1), ``qd``, ``dqd``, ``fdis``, ``ddq`` (the plant's q''), ``zdot``,
+        ``alpha`` and ``dalpha`` (alpha, alpha'), and ``ka``, ``kb`` (the bounds -k_a < e1 < k_b).
     """
     reference = Sinusoid.paper() if reference is None else reference
     n = plant.n
@@ -251,10 +252,14 @@ def evaluate(
     flag = law(0, float(t), 1e-4, np.zeros(n))
     if flag & K.OUTSIDE_BARRIER:
         e1 = q - reference(float(t), n)[0]
+        ka, kb = work.row("ka"), work.row("kb")
         raise ConfigurationError(
-            f"e1 = {e1.tolist()} is outside the barrier's domain |e1| < b = {controller.bound(n).tolist()}"
+            f"e1 = {e1.tolist()} is outside the barrier's domain -k_a < e1 < k_b, k_a = {ka.tolist()}, k_b = {kb.tolist()}"
+            if getattr(controller.barrier, "time_varying", False)
+            else f"e1 = {e1.tolist()} is outside the barrier's domain |e1| < b = {controller.bound(n).tolist()}"
         )
-    out = {name: work.row(name).copy() for name in ("tau", "dtau", "e1", "e2", "qd", "dqd", "fdis")}
+    out = {name: work.row(name).copy() for name in ("tau", "dtau", "e1", "e2", "qd", "dqd", "fdis", "ka", "kb")}
+    out["alpha"], out["dalpha"] = work.alpha.copy(), work.dalpha.copy()
     out["barrier"] = work.row("bar").copy()
     truth = plant.true_robot
     out["ddq"] = np.array(truth.aba(truth.model, truth.data, work.qp, dq, work.u))
