@@ -68,6 +68,9 @@ class CheckRow:
         saturated_fraction: The largest share of samples a joint spent at its limit.
         wall_seconds: Wall time of the run.
         message: The run's message ("" when it completed).
+        limit_margin: With ``joint_limits``: the least distance of q to a limit of its joint's range over
+            the run [rad or m] (negative: crossed; None otherwise). max_e1_over_b is then e1 over the
+            moving bound (e1/k_b, -e1/k_a).
     """
 
     robot: str
@@ -79,14 +82,18 @@ class CheckRow:
     saturated_fraction: float | None
     wall_seconds: float
     message: str = ""
+    limit_margin: float | None = None
 
     @property
     def passed(self) -> bool:
-        """Completed, inside 0.5 b on every joint, within every effort limit."""
+        """Completed, inside 0.5 b on every joint (0.5 of the moving bound, and q strictly inside
+        every range, in the joint-limits mode), within every effort limit."""
         within = self.max_dtau_over_limit is None or self.max_dtau_over_limit <= 1.0 + 1e-9
+        inside = self.limit_margin is None or self.limit_margin > 0
         return (
-            self.status == "completed" and self.max_e1_over_b is not None and self.max_e1_over_b <= E1_SHARE and within
-        )
+            self.status == "completed" and self.max_e1_over_b is not None and self.max_e1_over_b <= E1_SHARE
+            and within and inside
+        )  # fmt: skip
 
 
 def check_one(
@@ -97,8 +104,11 @@ def check_one(
     lock: Sequence[str] = (),
     unlock: Sequence[str] = (),
     config: dict | None = None,
+    joint_limits: bool = False,
 ) -> CheckRow:
     """Run one robot under one controller with its defaults; never raises for the robot's sake.
+
+    ``joint_limits``: with the URDF's ranges as the constraint (``--bound joint-limits``).
 
     ``lock`` and ``unlock`` are as ``simulate --lock/--unlock``; ``config`` (an experiment as a plain
     dict) is the base instead of the defaults: on ``robot`` when that is not the config's
@@ -120,6 +130,8 @@ def check_one(
                     robot, controller=controller, also_locked=tuple(lock), unlocked=tuple(unlock)
                 )
             exp = dataclasses.replace(exp, duration=duration)
+            if joint_limits:
+                exp = exp.with_joint_limits()
             r = exp.run()
     except NlinkblnError as exc:
         return CheckRow(robot, controller, 0, "error", None, None, None, time.perf_counter() - t0, str(exc))
@@ -131,12 +143,25 @@ def check_one(
         controller=controller,
         n=r.n,
         status=r.status,
-        max_e1_over_b=float((r.max_abs_e1() / r.bound).max()),
+        max_e1_over_b=float(r.bound_ratio().max()) if r.t.size else None,
         max_dtau_over_limit=None if over is None else float(np.max(over)),
         saturated_fraction=float(np.max(r.saturated_fraction())),
         wall_seconds=time.perf_counter() - t0,
         message=r.message,
+        limit_margin=_limit_margin(r) if joint_limits else None,
     )
+
+
+def _limit_margin(r: Any) -> float | None:
+    """min over time and the limited joints of the distance of q to its range's limits (None: no limit)."""
+    bar = r.config.get("controller", {}).get("barrier", {})
+    lo = np.array([-np.inf if v is None else v for v in bar.get("lower", [])], dtype=float)
+    hi = np.array([np.inf if v is None else v for v in bar.get("upper", [])], dtype=float)
+    if lo.size != r.n or not r.t.size:
+        return None
+    gap = np.minimum(r.q - lo, hi - r.q)
+    gap = gap[:, np.isfinite(gap).all(axis=0)]
+    return float(gap.min()) if gap.size else None
 
 
 def _work(args: tuple[str, str, float, dict[str, Any]]) -> CheckRow:
@@ -154,6 +179,7 @@ def check(
     lock: Sequence[str] = (),
     unlock: Sequence[str] = (),
     config: dict | None = None,
+    joint_limits: bool = False,
 ) -> list[CheckRow]:
     """Run every controller on every robot in ``jobs`` processes (default: all cores).
 
@@ -163,7 +189,7 @@ def check(
         duration: Simulated seconds per run.
         jobs: Worker processes.
         progress: Called with each row as it finishes.
-        lock, unlock, config: As for :func:`check_one`.
+        lock, unlock, config, joint_limits: As for :func:`check_one`.
 
     Returns:
         The rows, in the order robots x controllers.
@@ -172,7 +198,7 @@ def check(
         raise ConfigurationError(f"duration must be a number > 0, got {duration!r}")
     for c in controllers:  # a name of the registry or module:Class, refused in one line before anything runs
         resolve_controller(c)
-    kw = {"lock": tuple(lock), "unlock": tuple(unlock), "config": config}
+    kw = {"lock": tuple(lock), "unlock": tuple(unlock), "config": config, "joint_limits": bool(joint_limits)}
     tasks = [(r, c, float(duration), kw) for r in robots for c in controllers]
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
     rows: dict[tuple[str, str], CheckRow] = {}
@@ -196,20 +222,30 @@ def format_table(rows: Sequence[CheckRow]) -> str:
     """The table ``nlinkbln check`` prints, with a pass count at the end."""
     w = max([len("robot"), *(len(r.robot) for r in rows)]) + 2
     wc = max([15, *(len(r.controller) for r in rows)]) + 2
+    limits = any(r.limit_margin is not None for r in rows)
+    extra = f"{'to limit':>10}" if limits else ""
     lines = [
-        f"{'robot':<{w}}{'controller':<{wc}}{'n':>3}  {'status':<20}{'|e1|/b':>8}{'|tau|/lim':>10}{'sat':>7}{'wall s':>8}  pass"
+        f"{'robot':<{w}}{'controller':<{wc}}{'n':>3}  {'status':<20}{'|e1|/b':>8}{'|tau|/lim':>10}{'sat':>7}{extra}"
+        f"{'wall s':>8}  pass"
     ]
     for r in rows:
         e1, lim, sat = (
             "n/a" if v is None else f"{v:.{d}f}"
             for v, d in ((r.max_e1_over_b, 3), (r.max_dtau_over_limit, 2), (r.saturated_fraction, 2))
         )
+        margin = ("n/a" if r.limit_margin is None else f"{r.limit_margin:.4f}") if limits else ""
         lines.append(
             f"{r.robot:<{w}}{r.controller:<{wc}}{r.n:>3}  {r.status:<20}{e1:>8}{lim:>10}{sat:>7}"
-            f"{r.wall_seconds:>8.1f}  {'yes' if r.passed else 'NO'}"
+            + (f"{margin:>10}" if limits else "")
+            + f"{r.wall_seconds:>8.1f}  {'yes' if r.passed else 'NO'}"
         )
     failed = [r for r in rows if not r.passed]
-    lines.append(f"{len(rows) - len(failed)} of {len(rows)} pass (completed, max |e1| <= 0.5 b, torque within limits)")
+    what = (
+        "completed, q inside every joint range, e1 within 0.5 of its moving bound, torque within limits"
+        if limits
+        else "completed, max |e1| <= 0.5 b, torque within limits"
+    )
+    lines.append(f"{len(rows) - len(failed)} of {len(rows)} pass ({what})")
     for r in failed:
         if r.message:
             lines.append(f"  {r.robot} / {r.controller}: {r.message}")

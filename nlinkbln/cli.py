@@ -211,6 +211,11 @@ def _parser() -> argparse.ArgumentParser:
         help=f"only these controllers (repeatable; default the four built-in ones): {_KINDS_HELP}",
     )  # fmt: skip
     ck.add_argument("--jobs", type=int, metavar="N", help="parallel processes (default: all cores)")
+    ck.add_argument(
+        "--joint-limits", action="store_true",
+        help="run with the URDF's joint ranges as the constraint (--bound joint-limits; pd is left out): a run "
+        "passes when q stays strictly inside every range",
+    )  # fmt: skip
     ck.add_argument("--json", action="store_true", help="print the rows as JSON (null where a joint has no limit)")
     ck.add_argument("--lock", action="append", metavar="JOINT", help="also lock this joint (repeatable)")
     ck.add_argument("--unlock", action="append", metavar="JOINT", help="keep a gripper joint free (repeatable)")
@@ -520,6 +525,8 @@ def _save_plots(result: Any, out: Path) -> None:
         if name == "weights" and not result.weight_names:
             continue
         save_figure(fn([result], label, title=f"{label[0]}: {name}"), out / f"{name}.png", dpi=150)
+    if result.ka is not None and result.config.get("controller", {}).get("barrier", {}).get("lower") is not None:
+        save_figure(plots.plot_joint_limit(result), out / "limits.png", dpi=150)
 
 
 # -------------------------------------------------------------------- reproduce
@@ -673,6 +680,8 @@ def cmd_check(args: argparse.Namespace) -> int:
     from .experiment import BUILTIN_KINDS
 
     controllers = tuple(args.controller) if args.controller else BUILTIN_KINDS
+    if args.joint_limits and not args.controller:
+        controllers = tuple(c for c in controllers if c != "pd")
     bar = None
     if sys.stderr.isatty() and not args.json:
         from tqdm import tqdm
@@ -681,7 +690,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     rows = check(
         specs, controllers=controllers, duration=args.duration, jobs=args.jobs,
         progress=(lambda r: bar.update(1)) if bar is not None else None,
-        lock=tuple(args.lock or ()), unlock=tuple(args.unlock or ()), config=config,
+        lock=tuple(args.lock or ()), unlock=tuple(args.unlock or ()), config=config, joint_limits=args.joint_limits,
     )  # fmt: skip
     if bar is not None:
         bar.close()

@@ -12,7 +12,7 @@ import numpy as np
 
 from .result import SimulationResult
 
-__all__ = ["plot_error", "plot_torque", "plot_tracking", "plot_weight_norms"]
+__all__ = ["plot_error", "plot_joint_limit", "plot_torque", "plot_tracking", "plot_weight_norms"]
 
 _COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
 _STYLE = {
@@ -119,13 +119,14 @@ def _zoom_window(r: SimulationResult) -> tuple[float, float]:
 
 def _draw_tracking(a, results: Sequence[SimulationResult], labels: list[str], j: int) -> None:  # noqa: ANN001
     r0 = results[0]
+    ka, kb = r0.bounds()
     a.fill_between(
         r0.t,
-        r0.qd[:, j] - r0.bound[j],
-        r0.qd[:, j] + r0.bound[j],
+        r0.qd[:, j] - ka[:, j],
+        r0.qd[:, j] + kb[:, j],
         color="0.85",
         lw=0,
-        label=f"q_d +- b (b = {r0.bound[j]:g})",
+        label="q_d - k_a .. q_d + k_b" if r0.ka is not None else f"q_d +- b (b = {r0.bound[j]:g})",
     )
     a.plot(r0.t, r0.qd[:, j], "k--", lw=0.8, label="q_d")
     for k, r in enumerate(results):
@@ -138,9 +139,14 @@ def _draw_errors(
     for k, r in enumerate(results):
         a.plot(r.t, r.e1[:, j], color=_colour(labels[k], k), label=labels[k], lw=lw)
     if bound:
-        b = results[0].bound[j]
-        a.axhline(b, color="k", ls="--", lw=0.8, label="+-b")
-        a.axhline(-b, color="k", ls="--", lw=0.8)
+        r0 = results[0]
+        if r0.ka is not None:  # a time-varying barrier: its bounds over time
+            a.plot(r0.t, r0.kb[:, j], color="k", ls="--", lw=0.8, label="-k_a, k_b")
+            a.plot(r0.t, -r0.ka[:, j], color="k", ls="--", lw=0.8)
+        else:
+            b = r0.bound[j]
+            a.axhline(b, color="k", ls="--", lw=0.8, label="+-b")
+            a.axhline(-b, color="k", ls="--", lw=0.8)
 
 
 @_styled
@@ -188,15 +194,17 @@ def plot_error(
     title: str | None = None,
     inset: bool = True,
 ):  # noqa: ANN201
-    """Tracking errors e1_i(t) with the bound +-b_i, one panel per joint.
+    """Tracking errors e1_i(t) with the bound +-b_i (or -k_a,i(t), k_b,i(t) of a time-varying
+    barrier, the scale set by their closest approach), one panel per joint.
 
     When the errors are much smaller than b, an inset shows them at their own scale.
     """
     labels = _labels(results, labels)
     r0 = results[0]
     fig, axes = _figure(r0.n, title)
+    ka, kb = r0.bounds()
     for j, ax in enumerate(axes):
-        b = r0.bound[j]
+        b = min(float(ka[:, j].min()), float(kb[:, j].min())) if r0.ka is not None else r0.bound[j]
         _draw_errors(ax, results, labels, j, bound=True)
         emax = max(float(np.abs(r.e1[:, j]).max()) for r in results)
         top = max(1.2 * b, 1.1 * emax)
@@ -256,4 +264,99 @@ def plot_weight_norms(
     else:
         _legend(fig, axes[0])
     axes[-1].set_xlabel("t [s]")
+    return fig
+
+
+def closest_to_limit(r: SimulationResult) -> tuple[int, float]:
+    """(joint, t): the joint whose q came closest to a finite limit of its range (relative to the
+    range) and when, from the result's limits (``config.controller.barrier``)."""
+    lo, hi = _limits(r)
+    span = np.where(np.isfinite(hi - lo), hi - lo, np.inf)
+    with np.errstate(invalid="ignore"):
+        gap = np.minimum(r.q - lo, hi - r.q) / span
+    gap = np.where(np.isfinite(gap), gap, np.inf)
+    k, j = np.unravel_index(int(np.argmin(gap)), gap.shape)
+    return int(j), float(r.t[k])
+
+
+def _limits(r: SimulationResult) -> tuple[np.ndarray, np.ndarray]:
+    bar = r.config.get("controller", {}).get("barrier", {})
+    lo, hi = bar.get("lower"), bar.get("upper")
+    if lo is None or hi is None:
+        raise ValueError("the result has no joint limits (it was not run with --bound joint-limits)")
+    return np.array([-np.inf if v is None else v for v in lo], dtype=float), np.array(
+        [np.inf if v is None else v for v in hi], dtype=float
+    )
+
+
+@_styled
+def plot_joint_limit(
+    results: SimulationResult | Sequence[SimulationResult],
+    labels: Sequence[str] | None = None,
+    *,
+    joint: int | None = None,
+    title: str | None = None,
+    window: float | None = None,
+):  # noqa: ANN201
+    """A joint riding its limit, in the style of Fig. 6: q, q_d and the joint's range over the run
+    (top), and around the closest approach the distance of q and of q_d to the limit (bottom, to
+    scale; q_d's distance is the moving bound k_b, or k_a on the lower side, unless it is intersected
+    with b, when k is drawn too). The first result must come from ``--bound joint-limits`` (its
+    limits are drawn); others (e.g. the same run with the default bound) are overlaid.
+
+    Args:
+        joint: The joint's index (default: the one the first result brought closest to a limit).
+        window: The bottom panel's width [s] (default a fifth of the run).
+
+    Raises:
+        ValueError: The first result has no joint limits.
+    """
+    from matplotlib.figure import Figure
+
+    results = [results] if isinstance(results, SimulationResult) else list(results)
+    labels = _labels(results, labels)
+    r = results[0]
+    lo, hi = _limits(r)
+    if joint is None:
+        j, t_hit = closest_to_limit(r)
+    else:
+        j = int(joint)
+        t_hit = float(r.t[np.argmin(np.minimum(r.q[:, j] - lo[j], hi[j] - r.q[:, j]))])
+    ka, kb = r.bounds()
+    upper_side = (hi[j] - r.q[:, j]).min() <= (r.q[:, j] - lo[j]).min()
+    fig = Figure(figsize=(3.5, 0.9 + 2 * 1.7), layout="constrained")
+    a, b = fig.subplots(2, 1, squeeze=True)
+    fig.suptitle(title or f"{_joint_name(r, j)} against its {'upper' if upper_side else 'lower'} limit", fontsize=8)
+    for v, name in ((lo[j], "lower"), (hi[j], "upper")):
+        if np.isfinite(v):
+            a.axhline(v, color="0.25", ls="-.", lw=1.0, label="the limits" if name == "lower" or not np.isfinite(lo[j]) else None)
+    a.plot(r.t, r.qd[:, j], "k--", lw=0.8, label="q_d")
+    for k, rk in enumerate(results):
+        a.plot(rk.t, rk.q[:, j], color=_colour(labels[k], k), label=labels[k], lw=0.9)
+    a.set_ylabel(f"{_joint_name(r, j)} [{_unit([r], j)}]")
+    a.set_xlabel("t [s]")
+    half = 0.5 * (window or 0.2 * float(r.t[-1] - r.t[0]))
+    sel = (r.t >= t_hit - half) & (r.t <= t_hit + half)
+    lim = hi[j] if upper_side else lo[j]
+    sign = 1.0 if upper_side else -1.0
+    bound = (kb if upper_side else ka)[:, j]
+    dist_d = sign * (lim - r.qd[:, j])
+    b.plot(r.t[sel], dist_d[sel], "k--", lw=0.8, label="q_d")
+    if np.abs(bound - dist_d).max() > 1e-12 * max(1.0, float(np.abs(dist_d).max())):
+        b.plot(r.t[sel], bound[sel], color="0.5", lw=0.8, label="k_b" if upper_side else "k_a")
+    tops = [float(dist_d[sel].max())]
+    for k, rk in enumerate(results):
+        sk = (rk.t >= t_hit - half) & (rk.t <= t_hit + half)
+        d = sign * (lim - rk.q[sk, j])
+        b.plot(rk.t[sk], d, color=_colour(labels[k], k), label=labels[k], lw=0.9)
+        tops.append(float(d.max()))
+    b.axhline(0.0, color="0.25", ls="-.", lw=1.0)
+    b.set_ylabel(f"distance to the {'upper' if upper_side else 'lower'} limit [{_unit([r], j)}]", fontsize=7)
+    b.set_xlim(float(r.t[sel][0]), float(r.t[sel][-1]))
+    bottom = min(0.0, *(float((sign * (lim - rk.q[(rk.t >= t_hit - half) & (rk.t <= t_hit + half), j])).min())
+                        for rk in results))  # fmt: skip
+    top = max(tops)
+    b.set_ylim(bottom - 0.05 * (top - bottom), top * 0.5 if top > 0 else 1e-3)
+    b.set_xlabel("t [s]")
+    _legend(fig, a)
     return fig
