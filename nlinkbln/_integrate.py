@@ -93,12 +93,13 @@ WORK_T = WorkType(
         ("tau", FP), ("dtau", FP), ("e1", FP), ("e2", FP), ("qd", FP), ("dqd", FP),
         ("x2", FP), ("fdis", FP), ("bar", FP), ("ka", FP), ("kb", FP),  # rows of out (ka, kb: -ka < e1 < kb)
         ("ddqd", FP), ("alpha", FP), ("dalpha", FP),  # q_d'', alpha (17), alpha'
+        ("acc", FP),  # the acceleration the law's RNEA is evaluated at (alpha', or alpha' + v: velocity limits)
     ]
 )  # fmt: skip
 
 
 @njit(cache=True)
-def _new_work(integrator, y0, ys, k, qp, u, tau_hold, out, rec, ddqd, alpha, dalpha):
+def _new_work(integrator, y0, ys, k, qp, u, tau_hold, out, rec, ddqd, alpha, dalpha, acc):
     r = structref.new(WORK_T)
     r.integrator, r.n, r.ny = integrator, u.size, y0.size
     r.y0, r.ys, r.k, r.qp = address(y0), address(ys), address(k), address(qp)
@@ -112,7 +113,7 @@ def _new_work(integrator, y0, ys, k, qp, u, tau_hold, out, rec, ddqd, alpha, dal
     )
     r.dqd, r.x2, r.fdis, r.bar = address(out[5]), address(out[6]), address(out[7]), address(out[8])
     r.ka, r.kb = address(out[9]), address(out[10])
-    r.ddqd, r.alpha, r.dalpha = address(ddqd), address(alpha), address(dalpha)
+    r.ddqd, r.alpha, r.dalpha, r.acc = address(ddqd), address(alpha), address(dalpha), address(acc)
     return r
 
 
@@ -125,9 +126,9 @@ class Workspace:
         self.y0, self.ys, self.k = np.zeros(ny), np.zeros(ny), np.zeros((7, ny))
         self.qp, self.u, self.tau_hold = np.zeros(nq), np.zeros(n), np.zeros(n)
         self.out, self.rec = np.zeros((len(OUTPUTS), n)), np.zeros((len(OUTPUTS), n))
-        self.ddqd, self.alpha, self.dalpha = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.ddqd, self.alpha, self.dalpha, self.acc = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
         arrays = (self.y0, self.ys, self.k, self.qp, self.u, self.tau_hold, self.out, self.rec)
-        arrays += (self.ddqd, self.alpha, self.dalpha)
+        arrays += (self.ddqd, self.alpha, self.dalpha, self.acc)
         self.record = keep(_new_work(integrator, *arrays), arrays)
 
     def set_integrator(self, integrator: int) -> None:

@@ -140,7 +140,7 @@ def bind_law(controller: Controller, robot: Any, system: System, dt: float) -> t
     sysrec, law_rec = system.record, system.law
     n = robot.n
     model, data = robot.model, robot.data
-    qp, dqs, dal = work.qp, work.ys[n : 2 * n], work.dalpha
+    qp, dqs, dal = work.qp, work.ys[n : 2 * n], work.acc  # RNEA's acceleration: alpha' (or the law's)
     rnea, cor, grav = pin.rnea, robot.coriolis, pin.computeGeneralizedGravity
     # the arrays Pinocchio returns, checked once against the compiled signatures
     q_pin, dq0 = qp.copy(), dqs.copy()

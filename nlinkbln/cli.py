@@ -130,6 +130,11 @@ def _parser() -> argparse.ArgumentParser:
         "(a time-varying asymmetric barrier; joints without limits keep b)",
     )  # fmt: skip
     s.add_argument(
+        "--velocity-limits", action="store_true",
+        help="keep every |q'| below its URDF velocity (model-based: a barrier on e2, sized from the reference; "
+        "a reference too fast for the margin is refused)",
+    )
+    s.add_argument(
         "--intersect-bound", type=_per_joint_list, metavar="B",
         help="with --bound joint-limits: also keep |e1| within B (a smooth minimum of the range's sides and B)",
     )  # fmt: skip
@@ -380,6 +385,8 @@ def _experiment(args: argparse.Namespace) -> Any:
         raise ConfigurationError("--intersect-bound needs --bound joint-limits")
     elif args.bound is not None or args.unconstrained:
         exp = exp.with_bound(args.bound, constrained=False if args.unconstrained else None)
+    if getattr(args, "velocity_limits", False):
+        exp = exp.with_velocity_limits()
     if args.deadzone is not None:
         exp = dataclasses.replace(exp, deadzone=_deadzone(args.deadzone, exp.deadzone))
     if getattr(args, "reference", None) is not None:

@@ -237,7 +237,7 @@ class Experiment:
         )
         from .simulate import validate_run
 
-        controller = self.resolved_controller(robot)
+        controller = self.controller.for_run(plant, self.reference, self.duration)
         validate_run(
             plant,
             controller,
@@ -251,13 +251,22 @@ class Experiment:
         )
         return plant, controller, self.reference
 
-    def resolved_controller(self, robot: RobotModel | None = None) -> Controller:
-        """The controller, with a barrier that reads the robot (the joint-limit barrier without
-        limits of its own: ``--bound joint-limits``) given the robot's URDF ranges."""
-        bar = self.controller.barrier
-        if hasattr(bar, "for_robot") and getattr(bar, "lower", 0) is None:
-            return self.controller.with_barrier(bar.for_robot(robot or self.load_robot()))
-        return self.controller
+    def with_velocity_limits(self) -> Experiment:
+        """Keep every |q'_i| below its URDF velocity (``--velocity-limits``): the model-based law with
+        a barrier on e2 (:class:`~nlinkbln.controllers.ModelBased`, ``velocity_limits``), sized at
+        build time by the margin condition.
+
+        Raises:
+            ConfigurationError: Another controller (state and output feedback do not know M, which
+                the barrier on e2 needs; see the README).
+        """
+        c = self.controller
+        if not isinstance(c, ModelBased):
+            raise ConfigurationError(
+                f"--velocity-limits is implemented for model-based only (its barrier on e2 needs M(q)); "
+                f"got {c.name}: use --controller model-based"
+            )
+        return dataclasses.replace(self, controller=dataclasses.replace(c, velocity_limits=True, velocity_bound=None))
 
     def with_joint_limits(self, within: Any = None) -> Experiment:
         """The joint ranges of the URDF as the constraint (:class:`~nlinkbln.barriers.JointLimitBarrier`):

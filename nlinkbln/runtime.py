@@ -168,6 +168,9 @@ class Runtime:
             restoring command the barrier gives, then the effort limits as usual), advances the
             state there, and sets :attr:`outside` (True for that period) and counts
             :attr:`exits`.
+        horizon: The time [s] over which run-derived settings are checked and sized
+            (:meth:`~nlinkbln.controllers.base.Controller.for_run`: a velocity margin from the
+            reference's speed); default 60.
 
     A :class:`~nlinkbln.trajectory.FunctionReference` (any Python callable) is sampled at the
     law's time each period. With ``tau_feedback="previous-step"`` X_tau reads the torque of the
@@ -183,6 +186,7 @@ class Runtime:
         dt: float,
         hold: str = "midpoint",
         on_bound: str = "raise",
+        horizon: float = 60.0,
     ) -> None:
         if not isinstance(plant, Plant) or not isinstance(controller, Controller):
             raise ConfigurationError("Runtime needs a Plant and a Controller")
@@ -196,8 +200,9 @@ class Runtime:
         self.outside = False
         #: How many steps since reset() were outside the bound (``on_bound="clamp"``).
         self.exits = 0
-        self.plant, self.controller = plant, controller
         self.reference = Sinusoid.paper() if reference is None else reference
+        controller = controller.for_run(plant, self.reference, positive_scalar("horizon", horizon))
+        self.plant, self.controller = plant, controller
         self.dt = positive_scalar("dt", dt)
         robot = plant.robot
         self.n = n = robot.n

@@ -34,6 +34,19 @@ DOPRI5_STABILITY = 3.3
 RK4_STABILITY = 2.78
 
 
+def _for_run(plant: Any, controller: Any, reference: Any, duration: Any) -> Any:
+    """``controller.for_run`` (settings derived from the run: a barrier that reads the robot,
+    velocity margins) once the arguments are of the right kinds (else validate_run says what)."""
+    if not isinstance(controller, Controller) or not isinstance(plant, Plant):
+        return controller
+    ref = Sinusoid.paper() if reference is None else reference
+    if not isinstance(ref, Reference):
+        ref = FunctionReference(ref) if callable(ref) else None
+    if ref is None or not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        return controller
+    return controller.for_run(plant, ref, float(duration))
+
+
 def validate_run(
     plant: Plant,
     controller: Controller,
@@ -47,6 +60,8 @@ def validate_run(
     integrator: str = "adaptive",
 ) -> tuple[Reference, float, float, np.ndarray, np.ndarray, int]:
     """Check a run's settings once, before anything runs; raise ConfigurationError on the first problem.
+
+    The controller is checked as :meth:`~nlinkbln.controllers.base.Controller.for_run` makes it.
 
     Returns:
         (reference, duration, dt, q0, dq0, record_every) with the defaults filled in.
@@ -70,6 +85,7 @@ def validate_run(
     dt = positive_scalar("dt", dt)
     if dt > duration:
         raise ConfigurationError(f"dt = {dt:g} s is longer than duration = {duration:g} s; use a smaller dt")
+    controller = controller.for_run(plant, reference, duration)
     robot = plant.robot
     n = robot.n
     qd0, _ = reference.start(n)
@@ -85,6 +101,8 @@ def validate_run(
             f"initial error |e1| = {abs(e10[i]):.4g} on joint {robot.joint_names[i]!r} is not below the bound "
             f"b = {bound[i]:.4g}; the barrier needs |q0 - q_d(0)| < b (start on the reference or raise b)"
         )
+    if getattr(controller, "velocity_limits", False) and getattr(controller, "velocity_bound", None) is not None:
+        _check_initial_speed(robot, controller, reference, q0, dq0)
     if integrator not in INTEGRATORS:
         raise ConfigurationError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
     if integrator == "adaptive" and getattr(controller, "tau_feedback", "") == "previous-step":
@@ -110,6 +128,30 @@ def validate_run(
         warnings.simplefilter("ignore", GainWarning)
         build_system(plant, controller, reference, duration=duration)  # gains, networks, lengths
     return reference, duration, dt, q0, dq0, record_every
+
+
+def _check_initial_speed(robot: Any, controller: Any, reference: Reference, q0: np.ndarray, dq0: np.ndarray) -> None:
+    """The velocity-limited law needs |e2_i(0)| < kc_i, e2 = q' - alpha: else one line naming the joint."""
+    n = robot.n
+    qd, dqd, ddqd = (v[0] for v in reference.sample(np.zeros(1), n))
+    k1 = per_joint("k1", controller.k1, n, positive=True)
+    bar = controller.barrier
+    kbar = np.zeros(n)
+    if getattr(bar, "time_varying", False):
+        ka, kb = bar.bounds(qd)
+        lo, hi = bar.limits(n)
+        ra = np.where(np.isfinite(lo), dqd / ka, 0.0)
+        rb = np.where(np.isfinite(hi), -dqd / kb, 0.0)
+        kbar = np.sqrt(ra**2 + rb**2 + bar.beta)
+    e2 = dq0 - (-(k1 + kbar) * (q0 - qd) + dqd)
+    kc = per_joint("velocity_bound", controller.velocity_bound, n, positive=True)
+    bad = np.flatnonzero(np.abs(e2) >= kc)
+    if bad.size:
+        i = int(bad[0])
+        raise ConfigurationError(
+            f"initial e2 = q' - alpha = {e2[i]:.4g} on joint {robot.joint_names[i]!r} is not inside the velocity bound "
+            f"kc = {kc[i]:.4g}; start at the reference's velocity (dq0 = q_d'(0))"
+        )
 
 
 #: The reference is checked against the joint ranges at this interval (or finer, on short runs) [s].
@@ -234,6 +276,7 @@ def evaluate(
         ``alpha`` and ``dalpha`` (alpha, alpha'), and ``ka``, ``kb`` (the bounds -k_a < e1 < k_b).
     """
     reference = Sinusoid.paper() if reference is None else reference
+    controller = _for_run(plant, controller, reference, max(float(t), 1.0))
     n = plant.n
     q = per_joint("q", q, n)
     dq = per_joint("dq", dq, n)
@@ -341,6 +384,7 @@ def simulate(
     Raises:
         ConfigurationError: Bad duration, dt, tolerances, initial state, or a start outside the bound.
     """
+    controller = _for_run(plant, controller, reference, duration)
     reference, duration, dt, q0, dq0, record_every = validate_run(
         plant,
         controller,

@@ -187,3 +187,49 @@ def test_the_runtime_follows_simulate_with_the_joint_limits(robot: str) -> None:
     out = run_loop(Runtime(plant, ctrl, ref, dt=1e-4), HeldTorquePlant(plant), q0=q0, dq0=dq0, duration=0.3)
     assert out["status"] == "completed", out["message"]
     assert np.abs(out["q"] - s.q).max() < 0.01 * ctrl.bound(n).min()
+
+
+def test_the_velocity_limited_law_is_computed_torque_with_the_e2_barrier() -> None:
+    """u = M (alpha' + v) + C q' + G, v_i = -K2_ii e2_i - (1 - e2_i^2 / kc_i^2) dV1/de1_i, written out
+    with the robot's own M, C, G (no deadzone, no disturbance)."""
+    robot = nb.load_robot("paper-2dof")
+    plant = nb.Plant(robot, deadzone=nb.NoDeadzone(), disturbance=nb.Disturbance.none())
+    kc = np.array([2.0, 3.0])
+    ctrl = nb.ModelBased(k1=4.0, K2=(6.0, 7.0), barrier=nb.LogBarrier(0.01), velocity_limits=True, velocity_bound=tuple(kc))
+    t = 0.4
+    qd, dqd, ddqd = nb.Sinusoid.paper()(t, 2)
+    q, dq = qd + np.array([0.003, -0.004]), dqd + np.array([0.2, -0.1])
+    out = nb.evaluate(plant, ctrl, t=t, q=q, dq=dq)
+    e1 = q - qd
+    alpha = -4.0 * e1 + dqd
+    dalpha = -4.0 * (dq - dqd) + ddqd
+    e2 = dq - alpha
+    bar = e1 / (0.01**2 - e1**2)
+    v = -np.array([6.0, 7.0]) * e2 - (1 - (e2 / kc) ** 2) * bar
+    u = robot.mass_matrix(q) @ (dalpha + v) + robot.coriolis_matrix(q, dq) @ dq + robot.gravity(q)
+    np.testing.assert_allclose(out["tau"], u, rtol=1e-10)
+
+
+def test_velocity_limits_keep_q_dot_below_the_urdf_and_refuse_a_fast_reference() -> None:
+    """Issue 22.3: on a reference at half the URDF's velocity (10 rad/s) |q'| stays below it and
+    |e2| below kc (30 % model error, the paper's disturbance); at 1.3 times it the run is refused
+    in one line naming the joint and the velocity."""
+    robot = nb.load_robot("paper-2dof")
+    plant = nb.Plant(robot, disturbance=nb.Disturbance.paper(), model_error=0.3)
+    vmax = np.array([j.velocity_limit for j in robot.joints])
+    half = nb.Sinusoid(amplitude=1.0, frequency=0.5 * 10.0, phase=math.pi / 2)  # |q_d'| up to 5 rad/s, at rest at 0
+    r = nb.simulate(plant, nb.ModelBased(velocity_limits=True), half, duration=2.0)
+    assert r.status == "completed", r.message
+    assert np.abs(r.dq).max() < vmax.min()
+    kc = np.asarray(r.config["controller"]["velocity_bound"], dtype=float)
+    np.testing.assert_allclose(kc, vmax - (5.0 + 5.0 * 0.005), rtol=1e-6)  # the margin condition, k1 = 5, b = 0.005
+    assert np.all(np.abs(r.e2).max(axis=0) < kc)
+    fast = nb.Sinusoid(amplitude=1.0, frequency=1.3 * 10.0, phase=math.pi / 2)
+    with pytest.raises(nb.ConfigurationError) as info:
+        nb.simulate(nb.Plant(robot, saturation=False), nb.ModelBased(velocity_limits=True), fast, duration=2.0)
+    msg = str(info.value)
+    assert "\n" not in msg and "'joint1'" in msg and "velocity" in msg
+    with pytest.raises(nb.ConfigurationError, match="velocity limits need a constrained barrier"):
+        nb.simulate(plant, nb.ModelBased(velocity_limits=True).unconstrained(), half, duration=0.1)
+    with pytest.raises(nb.ConfigurationError, match="implemented for model-based only"):
+        nb.Experiment.for_robot("paper-2dof", controller="state-feedback").with_velocity_limits()

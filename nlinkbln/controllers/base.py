@@ -140,6 +140,16 @@ class Controller:
         parts = self.state_parts(n) or ({"z": slice(0, self.state_size(n))} if self.state_size(n) else {})
         return [StatePart(name, sl, "euler", (sl.stop - sl.start,)) for name, sl in parts.items()]
 
+    def for_run(self, plant: Any, reference: Any, duration: float) -> Controller:
+        """This controller made concrete for a run of ``duration`` seconds on ``plant`` tracking
+        ``reference``: a barrier that reads the robot (the joint-limit barrier without limits of its
+        own) gets the URDF's ranges. ``simulate``, ``evaluate`` and ``Runtime`` call it first;
+        subclasses that derive settings from the run (velocity margins) extend it. Idempotent."""
+        bar = self.barrier
+        if hasattr(bar, "for_robot") and getattr(bar, "lower", 0) is None:
+            return self.with_barrier(bar.for_robot(plant.robot))
+        return self
+
     @classmethod
     def design_for(cls, experiment: Any) -> Controller:
         """This class's controller for an experiment's robot, when it is selected by name on the

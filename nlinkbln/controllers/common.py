@@ -23,7 +23,7 @@ def errors(work, ref, law, t, q, x2):
     qd, dqd, ddqd = work.qd, work.dqd, work.ddqd
     reference(ref, t, qd, dqd, ddqd)
     e1r, e2r, alr, dalr, bar = work.e1, work.e2, work.alpha, work.dalpha, work.bar
-    kar, kbr = work.ka, work.kb
+    kar, kbr, acc = work.ka, work.kb, work.acc
     k1 = law.k1
     barrier = law.barrier
     flag = OK
@@ -49,6 +49,7 @@ def errors(work, ref, law, t, q, x2):
             bar[i] = v
             kar[i] = ka
             kbr[i] = kb
+            acc[i] = dalr[i]
         return flag
     for i in range(work.n):
         e1 = q[i] - qd[i]
@@ -63,6 +64,7 @@ def errors(work, ref, law, t, q, x2):
         bar[i] = v
         kar[i] = barrier.b[i]
         kbr[i] = barrier.b[i]
+        acc[i] = dalr[i]
     return flag
 
 

@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 from numba.experimental import structref
 
-from .._checks import as_tuple, gain_matrix
+from .._checks import as_tuple, gain_matrix, per_joint
 from .._integrate import stage_c
 from .._records import FP, INT, Record, RecordProxy, address, c_array, keep, shift
 from .._serial import register
@@ -19,9 +19,10 @@ from ..barriers import LogBarrier, Quadratic
 from ..barriers.base import BARRIER_T
 from ..deadzone import deadzone_inverse
 from ..disturbance import disturbance_known
+from ..exceptions import ConfigurationError
 from ..plant import plant_input
 from .base import Controller, register_controller
-from .common import prepare
+from .common import prepare, prepare_stage
 
 __all__ = ["ModelBased", "PDGravity"]
 
@@ -42,15 +43,34 @@ class LawRecord(RecordProxy):
 
 structref.define_boxing(ModelLawType, LawRecord)
 structref.define_boxing(PDLawType, LawRecord)
-MODEL_LAW_T = ModelLawType([("k1", FP), ("K2", FP), ("barrier", BARRIER_T), ("feedforward", INT)])  # K2: (n, n)
+MODEL_LAW_T = ModelLawType(
+    [("k1", FP), ("K2", FP), ("barrier", BARRIER_T), ("feedforward", INT), ("velocity", INT), ("kc", FP)]
+)  # K2: (n, n); velocity == 1: the velocity-limited law with the bounds kc (n,) on |e2|
 PD_LAW_T = PDLawType([("k1", FP), ("kp", FP), ("kd", FP), ("barrier", BARRIER_T)])  # kp, kd: (n, n)
 
 
 @njit(cache=True)
-def _new_model_law(k1, K2, barrier, feedforward):
+def _new_model_law(k1, K2, barrier, feedforward, velocity, kc):
     r = structref.new(MODEL_LAW_T)
     r.k1, r.K2, r.barrier, r.feedforward = address(k1), address(K2), barrier, feedforward
+    r.velocity, r.kc = velocity, address(kc)
     return r
+
+
+@njit(cache=True)
+def model_prepare(s, t, h, sys, law, ddq_prev):
+    """The stage's state and errors (:func:`~nlinkbln.controllers.common.prepare_stage`); for the
+    velocity-limited law also the acceleration RNEA is taken at, alpha' + v with
+    v_i = -K2_ii e2_i - (1 - e2_i^2 / kc_i^2) dV1/de1_i (see :class:`ModelBased`)."""
+    flag = prepare_stage(s, t, h, sys, law, ddq_prev)
+    if law.velocity == 1:
+        work = sys.work
+        n = work.n
+        e2, bar, dal, acc, kc, K2 = work.e2, work.bar, work.dalpha, work.acc, law.kc, law.K2
+        for i in range(n):
+            r = 1.0 - (e2[i] / kc[i]) ** 2
+            acc[i] = dal[i] - K2[i * n + i] * e2[i] - max(r, 0.0) * bar[i]
+    return flag
 
 
 @njit(cache=True)
@@ -76,11 +96,14 @@ def model_finish(s, t, h, sys, law, R, C):
     K2 = law.K2
     dz, dis, damp = plant.deadzone, plant.disturbance, plant.damping
     sat, eff = plant.saturate, plant.effort
+    vel = law.velocity == 1
     for i in range(n):
-        # eq. (25) without Delta tau: the wanted D(tau)
-        acc = R[i] - bar[i]
-        for j in range(n):
-            acc -= (K2[i * n + j] + C[i, j]) * e2[j]
+        if vel:  # R = M (alpha' + v) + C q' + G: the velocity-limited law
+            acc = R[i]
+        else:  # eq. (25) without Delta tau: the wanted D(tau)
+            acc = R[i] - bar[i]
+            for j in range(n):
+                acc -= (K2[i * n + j] + C[i, j]) * e2[j]
         if law.feedforward == 1:
             acc += disturbance_known(dis, ts, i)  # the noise is never known
         acc += damp[i] * dq[i]  # the model includes the plant's viscous damping
@@ -132,25 +155,114 @@ class ModelBased(Controller):
         barrier: :class:`LogBarrier` or :class:`Quadratic`.
         compensate_disturbance: Add the known deterministic f_dis(t) as eq. (25) does
             (the noise part, if any, is never known to the controller).
+        velocity_limits: Keep every |q'_i| below its URDF velocity (``--velocity-limits``): a
+            second barrier, on e2, V2 = sum kc_i^2/2 ln(kc_i^2 / (kc_i^2 - e2_i^2)), with the law
+            u = M(q) (alpha' + v) + C q' + G + f_dis, v_i = -K2_ii e2_i - (1 - e2_i^2/kc_i^2) dV1/de1_i,
+            so that V1' + V2' <= -k1 sum dV1/de1 e1 - sum kc^2 K2_ii e2^2 / (kc^2 - e2^2) (the cross terms
+            cancel) and |e2_i| < kc_i; then |q'_i| <= |alpha_i| + |e2_i| < v_max,i. kc is sized
+            before the run (:meth:`for_run`) by the margin condition
+            kc_i = v_max,i - max_t (|q_d,i'| + (k1_i + kbar_i) c_i) >= 5 % of v_max,i, c_i the bound on
+            |e1_i| (b, or max(k_a, k_b) with joint limits) and kbar that of the joint-limit barrier
+            (else 0); a reference too fast for it is refused. K2's diagonal is used.
+        velocity_bound: kc (n,) [rad/s or m/s], the bound on |e2| (None: sized by :meth:`for_run`).
     """
 
     k1: Any = 5.0
     K2: Any = 5.0
     barrier: Any = field(default_factory=LogBarrier)
     compensate_disturbance: bool = True
+    velocity_limits: bool = False
+    velocity_bound: Any = None
 
     terms: ClassVar[str] = "rnea+coriolis"
-    kernels: ClassVar[tuple[Any, ...]] = (prepare, model_finish)
+    kernels: ClassVar[tuple[Any, ...]] = (model_prepare, model_finish)
     label: ClassVar[str] = "model-based"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "k1", as_tuple(self.k1))
         object.__setattr__(self, "K2", as_tuple(self.K2))
+        if self.velocity_bound is not None:
+            object.__setattr__(self, "velocity_bound", as_tuple(self.velocity_bound))
+
+    def for_run(self, plant: Any, reference: Any, duration: float) -> ModelBased:
+        """With ``velocity_limits``, kc sized by the margin condition (see the class); the barrier's
+        limits as for every controller.
+
+        Raises:
+            ConfigurationError: A joint whose reference leaves too little velocity margin (one line
+                naming the joint and the numbers), or velocity limits with an unconstrained barrier.
+        """
+        import dataclasses
+
+        c = super().for_run(plant, reference, duration)
+        if not c.velocity_limits or c.velocity_bound is not None:
+            return c  # type: ignore[return-value]
+        return dataclasses.replace(c, velocity_bound=tuple(velocity_margin(plant.robot, c, reference, duration)))
 
     def law(self, plant: Any) -> LawRecord:  # noqa: D102
-        k1, K2 = self._gains(plant.n, self.k1, self.K2)
-        arrays, bar = (c_array(k1), c_array(K2)), self.barrier.record(plant.n)
-        return keep(_new_model_law(*arrays, bar, 1 if self.compensate_disturbance else 0), arrays, bar)
+        n = plant.n
+        k1, K2 = self._gains(n, self.k1, self.K2)
+        vel = bool(self.velocity_limits)
+        if vel and self.velocity_bound is None:
+            raise ConfigurationError(
+                "ModelBased(velocity_limits=True) needs its bound kc: run it through simulate(), evaluate() or Runtime "
+                "(which size it from the reference), or give velocity_bound"
+            )
+        kc = per_joint("velocity_bound", self.velocity_bound, n, positive=True) if vel else np.ones(n)
+        arrays, bar = (c_array(k1), c_array(K2)), self.barrier.record(n)
+        kc = c_array(kc)
+        rec = _new_model_law(*arrays, bar, 1 if self.compensate_disturbance else 0, 1 if vel else 0, kc)
+        return keep(rec, arrays, bar, kc)
+
+
+#: The least share of a joint's velocity limit the bound on e2 may keep (the margin condition).
+MIN_VELOCITY_SHARE = 0.05
+
+
+def velocity_margin(robot: Any, controller: Any, reference: Any, duration: float) -> np.ndarray:
+    """kc_i = v_max,i - max_t (|q_d,i'(t)| + (k1_i + kbar_i(t)) c_i(t)), the bound on |e2_i| that keeps
+    |q'_i| < v_max,i (the margin condition of :class:`ModelBased`), sampled every 1 ms over the run;
+    inf for a joint without a velocity limit.
+
+    Raises:
+        ConfigurationError: kc_i < 5 % of v_max,i on some joint (one line: the joint, "velocity",
+            the numbers), or an unconstrained barrier (it does not bound e1, so nor alpha).
+    """
+    n = robot.n
+    bar = controller.barrier
+    if not bar.constrained:
+        raise ConfigurationError(
+            "velocity limits need a constrained barrier (log, tan, joint-limits): the margin bounds alpha through |e1| < b"
+        )
+    vmax = np.array([j.velocity_limit for j in robot.joints], dtype=float)
+    vmax = np.where(np.isfinite(vmax) & (vmax > 0), vmax, np.inf)
+    m = int(min(200_000, max(2001, np.ceil(duration / 1e-3) + 1)))
+    ts = np.linspace(0.0, duration, m)
+    qd, dqd, ddqd = reference.sample(ts, n)
+    k1 = per_joint("k1", controller.k1, n, positive=True)
+    if getattr(bar, "time_varying", False):
+        ka, kb = bar.bounds(qd)
+        lo, hi = bar.limits(n)
+        fin_a, fin_b = np.isfinite(lo), np.isfinite(hi)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ra = np.where(fin_a, dqd / ka, 0.0)
+            rb = np.where(fin_b, -dqd / kb, 0.0)
+        kbar = np.sqrt(ra**2 + rb**2 + bar.beta)
+        c = np.maximum(ka, kb)
+    else:
+        kbar, c = np.zeros_like(qd), np.broadcast_to(bar.bound(n), qd.shape)
+    need = (np.abs(dqd) + (k1 + kbar) * c).max(axis=0)
+    kc = vmax - need
+    short = np.flatnonzero(np.isfinite(vmax) & ~(kc >= MIN_VELOCITY_SHARE * vmax))
+    if short.size:
+        i = int(short[0])
+        k = int(np.argmax((np.abs(dqd) + (k1 + kbar) * c)[:, i]))
+        raise ConfigurationError(
+            f"joint {robot.joint_names[i]!r}: the reference leaves too little velocity margin under its limit "
+            f"{vmax[i]:.4g}: |q_d'| + (k1 + kbar) c reaches {need[i]:.4g} at t = {ts[k]:.4g} s (|q_d'| = {abs(dqd[k, i]):.4g}); "
+            f"the margin condition needs it below {(1 - MIN_VELOCITY_SHARE) * vmax[i]:.4g} (slow the reference, or lower k1 or b)"
+        )
+    return kc
 
 
 @register
