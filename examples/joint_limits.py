@@ -55,7 +55,10 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         for c in args.controllers:
             exp = experiment(urdf, c)
             lim, default = exp.with_joint_limits().run(), exp.run()
-            table[c] = {"joint-limits": float(lim.q[:, 0].max() - UPPER), "default": float(default.q[:, 0].max() - UPPER)}
+            table[c] = {
+                "joint-limits": float(lim.q[:, 0].max() - UPPER),
+                "default": float(default.q[:, 0].max() - UPPER),
+            }
             print(f"{c:<16} max q1 - upper: joint-limits {1e3 * table[c]['joint-limits']:+.3f} mrad ({lim.status}), "
                   f"default bound {1e3 * table[c]['default']:+.3f} mrad ({default.status})")  # fmt: skip
             if c == "state-feedback" or len(args.controllers) == 1:

@@ -25,7 +25,7 @@ from numba import carray, cfunc, njit, types
 from numba.core.registry import CPUDispatcher
 from numba.extending import intrinsic
 
-from ._records import FP, IP, shift
+from ._records import shift
 from .exceptions import ConfigurationError
 
 __all__ = ["Parameters", "call_address", "class_function", "compile_callback", "pack_parameters"]
@@ -71,11 +71,15 @@ def pack_parameters(owner: str, params: dict[str, Any]) -> Parameters:
     offset = 0
     for name, value in params.items():
         if not isinstance(name, str) or not name.isidentifier() or keyword.iskeyword(name) or name.startswith("_"):
-            raise ConfigurationError(f"{owner}: parameter name {name!r} must be a Python identifier not starting with _")
+            raise ConfigurationError(
+                f"{owner}: parameter name {name!r} must be a Python identifier not starting with _"
+            )
         try:
             a = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError):
-            raise ConfigurationError(f"{owner}: parameter {name} must be a number or an array, got {value!r:.60}") from None
+            raise ConfigurationError(
+                f"{owner}: parameter {name} must be a number or an array, got {value!r:.60}"
+            ) from None
         if a.ndim > 2:
             raise ConfigurationError(f"{owner}: parameter {name} has {a.ndim} dimensions; at most 2 (a matrix)")
         if not np.all(np.isfinite(a)):
@@ -160,7 +164,9 @@ def compile_callback(
         wrapped = cfunc(signature)(ns["_wrapper"])
     except Exception as exc:  # numba's errors are many lines: give the first that says what
         lines = [ln for ln in str(exc).splitlines() if ln.strip()]
-        first = next((ln for ln in lines if "rror" in ln or "nknown" in ln or "nvalid" in ln), lines[0] if lines else "")
+        first = next(
+            (ln for ln in lines if "rror" in ln or "nknown" in ln or "nvalid" in ln), lines[0] if lines else ""
+        )
         raise ConfigurationError(
             f"{owner}: its compiled function {getattr(fn, '__name__', fn)!r} does not compile for the inputs "
             f"described in nlinkbln.Law: {first.strip()[:300]}"
@@ -169,5 +175,3 @@ def compile_callback(
         done()
     _COMPILED[key] = wrapped
     return wrapped
-
-

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
@@ -85,3 +87,17 @@ def begin_run(folder: Path, what: str) -> None:
 def end_run(folder: Path) -> None:
     """The run in ``folder`` ended (completed, stopped early or interrupted): its files are whole."""
     (folder / IN_PROGRESS).unlink(missing_ok=True)
+
+
+@contextmanager
+def quiet_stderr() -> Iterator[Callable[[], str]]:
+    """Capture what C++ code writes to file descriptor 2 (urdfdom's multi-line errors)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield lambda: (tmp.seek(0), tmp.read().decode(errors="replace"))[1]
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)

@@ -130,7 +130,8 @@ def _parser() -> argparse.ArgumentParser:
         "(a time-varying asymmetric barrier; joints without limits keep b)",
     )  # fmt: skip
     s.add_argument(
-        "--velocity-limits", action="store_true",
+        "--velocity-limits",
+        action="store_true",
         help="keep every |q'| below its URDF velocity (model-based: a barrier on e2, sized from the reference; "
         "a reference too fast for the margin is refused)",
     )

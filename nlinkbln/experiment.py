@@ -1,7 +1,7 @@
 """An experiment: every setting of one run in one object, with defaults per robot and TOML.
 
 ``Experiment.for_robot(spec)`` gives the paper's Section IV settings for ``paper-2dof`` and
-generic defaults for any other robot (see :func:`generic_defaults`); ``to_toml`` /
+generic defaults for any other robot (see :func:`nlinkbln.design.generic_defaults`); ``to_toml`` /
 ``from_toml`` write and read the whole configuration, so a run can be repeated exactly.
 """
 
@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
-import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -18,20 +17,17 @@ import numpy as np
 
 from ._checks import check_seed, positive_scalar
 from ._serial import from_plain, to_plain
-from .barriers import LogBarrier, Quadratic
 from .controllers import ModelBased, OutputFeedback, PDGravity, StateFeedback, resolve_controller
 from .controllers.base import Controller, controller_name
-from .deadzone import Deadzone, LinearDeadzone, NoDeadzone, NonlinearDeadzone
+from .deadzone import Deadzone, NoDeadzone, NonlinearDeadzone
 from .disturbance import Disturbance
 from .exceptions import ConfigurationError
-from .observer import HighGainObserver
 from .plant import Plant
-from .rbf import RBFNetwork
 from .robot import RobotModel, load_robot
 from .simulate import DEFAULT_ATOL, DEFAULT_RTOL, INTEGRATORS, MAX_STEPS, MIN_STEP
 from .trajectory import Reference, Sinusoid
 
-__all__ = ["DesignWarning", "Experiment", "generic_defaults"]
+__all__ = ["Experiment"]
 
 _TOP_KEYS = (
     "robot",
@@ -175,10 +171,12 @@ class Experiment:
                 controller="state-feedback",
             )
             return dataclasses.replace(base, controller=kind_cls.design_for(base))
+        from .design import generic_defaults, paper_controller_for
+
         if spec == "paper-2dof" and not locked_joints and not also_locked:
             from .paper import INTEGRATOR
 
-            ctrl = _paper_controller(controller)
+            ctrl = paper_controller_for(controller)
             return cls(
                 robot=spec,
                 controller=ctrl,
@@ -317,11 +315,13 @@ class Experiment:
     def design(self, kind: str) -> Controller:
         """The controller the defaults give this experiment's robot (with its locked joints) for
         ``kind``: the paper's for ``paper-2dof`` with nothing locked, else :func:`generic_defaults`."""
+        from .design import generic_defaults, paper_controller_for
+
         name, cls = resolve_controller(kind)
         if name not in BUILTIN_KINDS:
             return cls.design_for(self)
         if self.robot == "paper-2dof" and not self.locked_joints:
-            return _paper_controller(name)
+            return paper_controller_for(name)
         return generic_defaults(self.load_robot(), controller=name).controller
 
     def with_controller_kind(self, kind: str) -> Experiment:
@@ -558,247 +558,19 @@ def _tomlable(v: Any) -> Any:
     return v
 
 
-def _paper_controller(kind: str) -> Controller:
-    from .paper import paper_controller
+def __getattr__(name: str) -> Any:
+    """The generic design lives in :mod:`nlinkbln.design`; its names stay importable from here."""
+    if name in (
+        "generic_defaults",
+        "DesignWarning",
+        "CEILING_SHARE",
+        "HOLD_SHARE",
+        "OMEGA_MIN",
+        "OMEGA_MAX",
+        "GENERIC_BOUND",
+        "GRAVITY_SHARE",
+    ):
+        from . import design
 
-    if kind == "pd":
-        # not in the paper: the baseline's stiffness is half the barrier's 1/b^2 = 4e4 at e1 = 0,
-        # enough that the uncompensated deadzone keeps it inside 0.15 b (kp = 400 left 1.1 b)
-        return PDGravity(kp=2e4, kd=400.0, barrier=Quadratic(0.005))
-    return paper_controller(kind)
-
-
-#: Closed-loop bandwidth of the generic design [rad/s]: its floor and its ceiling.
-OMEGA_MIN, OMEGA_MAX = 10.0, 60.0
-#: The generic bound b [rad or m] and the share of it the gravity load may use before the
-#: networks have learned it.
-GENERIC_BOUND, GRAVITY_SHARE = 0.05, 0.25
-
-
-def generic_defaults(robot: RobotModel, *, controller: str = "state-feedback") -> Experiment:
-    """Defaults for a robot other than the paper arm, derived from the robot's own numbers.
-
-    The paper's law has unit weights: its barrier term e1/(b^2 - e1^2) is a spring of
-    stiffness 1/b^2 whatever the joint moves, which is 6e4 rad/s on a 1e-5 kg m^2 wrist and
-    next to nothing on a UR10 shoulder. The BLF proof holds for any positive gains, so the
-    generic design gives every joint the same closed-loop bandwidth omega and the same
-    barrier margin, by writing the gains in acceleration units times each joint's inertia
-    m_i = M_ii(q_nom) at the nominal pose (a joint whose URDF damping d_i outweighs it at omega
-    moves as a damper: m_i = d_i / omega), and the damping gain times the whole M:
-
-    * Reference: per-joint sinusoids of amplitude A_i = min(0.1, 10 % of the range) [rad or
-      m] at 0.5 rad/s around a nominal pose (0 inside the limits, else mid-range, kept 20 %
-      inside; where gravity there takes over half of a joint's effort limit, the seeded pose
-      of 256 in the middle of the ranges that needs the least), staggered phases; q(0) and q'(0) on the reference (a start at rest would ask the
-      heavy joints for K2 |q_d'(0)| at once).
-    * Bandwidth: omega = sqrt(max_i g_i / (0.25 b)) clipped to [10, 60] rad/s, where
-      g_i = |G_i(q_nom)| / m_i is joint i's gravity acceleration: before the networks learn
-      the gravity load, the feedback holds it at |e1| <~ 0.25 b. One omega for all joints.
-    * Bound b = 0.05 on every joint, weight kappa_i = m_i omega^2 b^2 (a spring m_i omega^2
-      near e1 = 0 that still grows without bound at |e1| = b).
-    * k1 = omega [1/s]; K2 = 2 omega M (a full matrix: the e2 loop M e2' = -K2 e2 decays at
-      2 omega in every mode, so light joints are not shaken by heavy parents); the -e2 term's
-      weight c_i = theta m_i omega, theta = min(0.25, mu / 2) with mu = lambda_min(D^-1/2 M D^-1/2),
-      D = diag(m), so that K2 - 3 C > 0 (the proof's conditions (40) and (77)). Model-based:
-      the same k1, K2, kappa. PD + gravity (no model of the deadzone, so it needs the stiffness):
-      kp_i = 4 m_i omega^2 and kd = 4 omega M, critically damped at 2 omega; a diagonal kp keeps a
-      proximal joint's deadzone error off the light distal joints (omega^2 M spread it: 1.2 b
-      on a 50 g wrist), a full kd damps the coupled modes (a diagonal kd left 2 b on a 28-link
-      chain).
-    * With these, the fastest closed-loop mode is omega_f = omega sqrt(2 + lambda_max(M^-1 diag(m))):
-      the diagonal terms on a coupled chain make it fast (3.3 omega for UR5, 8.4 for Panda,
-      38 for a 28-link chain).
-    * Networks: the paper's per-joint 16-node grids on the corners of [-1, 1]^4, eta = 4, each
-      joint's signals divided by its own ranges s_i (``RBFNetwork.input_scale``): |nominal_i| + A_i
-      for q, A_i w + b omega for q' and alpha, A_i w^2 + b omega^2 for alpha', its torque scale
-      tau_i for tau (a light wrist's deadzone network then sees its own torque band, where a scale
-      shared by the joints, the shoulder's, left its basis flat across it).
-      Gamma_i = 0.4 tau_i / (omega b), where tau_i = max(|G_i|, m_i omega^2 b) is the joint's
-      torque scale: the output W^T S moves by tau_i in about a second at e2 ~ omega b / 4.
-      sigma_i = 0.01 / Gamma_i: the same leakage rate Gamma sigma = 0.01 1/s on every joint.
-    * Output feedback: eps = 0.05 / omega_f (the observer's slow pole -0.27/eps at 5 omega_f),
-      lambda_1 = 4, pi_2(0) from q_d'(0) (the controller knows the reference, not q'), and the
-      velocity estimate saturated at V_i = A_i w + 4 omega b (Khalil's remedy against peaking:
-      outside the set where the reference and the bound keep q' the estimate cannot drive the
-      actuators).
-    * Plant: the URDF effort limits saturate the received torque (Plant.saturation); a linear
-      deadzone with breakpoints at +-5 % and the paper's disturbance at 2 % of tau_i, never more
-      than the effort limit allows; the URDF damping.
-    """
-    if controller not in BUILTIN_KINDS:
-        raise ConfigurationError(
-            f"the generic design knows {', '.join(BUILTIN_KINDS)}, not {controller!r}; a class of yours designs "
-            "itself (Controller.design_for)"
-        )
-    n = robot.n
-    lo, hi = robot.lower_limits, robot.upper_limits
-    finite = np.isfinite(lo) & np.isfinite(hi)
-    rng = np.where(finite, hi - lo, 2 * np.pi)
-    mid = np.where(finite, 0.5 * (np.where(finite, lo, 0.0) + np.where(finite, hi, 0.0)), 0.0)
-    nominal = np.where(~finite | ((lo <= 0) & (hi >= 0)), 0.0, mid)
-    nominal = np.where(finite, np.clip(nominal, lo + 0.2 * rng, hi - 0.2 * rng), nominal)
-    nominal = _holdable_pose(robot, nominal, lo, hi, finite, rng)
-    amp = np.minimum(0.1, 0.1 * rng)
-    w_ref = 0.5
-    phase = np.linspace(0.0, np.pi, n, endpoint=False)
-    ref = Sinusoid(amplitude=amp.tolist(), frequency=w_ref, phase=phase.tolist(), offset=nominal.tolist())
-    q_nom = ref(0.0, n)[0]
-    M = robot.mass_matrix(q_nom)
-    if np.any(np.diag(M) <= 0):
-        i = int(np.argmin(np.diag(M)))
-        raise ConfigurationError(
-            f"{robot.source}: joint {robot.joint_names[i]!r} moves no mass (M_ii = {M[i, i]:g}); lock it (--lock)"
-        )
-    m = np.diag(M).copy()
-    G = np.abs(robot.gravity(q_nom))
-    b = GENERIC_BOUND
-    g_acc = G / m
-    omega = float(np.clip(np.sqrt(np.max(g_acc) / (GRAVITY_SHARE * b)), OMEGA_MIN, OMEGA_MAX))
-    _warn_at_the_ceiling(robot, g_acc, omega, b)
-    # a joint whose viscous damping outweighs its inertia at this bandwidth moves as a damper:
-    # its effective inertia is d / omega (xarm7's wrist: M_77 = 1.4e-4 kg m^2, d = 2 N m s/rad)
-    m = np.maximum(m, robot.damping / omega)
-    tau_s = np.maximum(G, m * omega**2 * b)
-    effort = np.where(np.isfinite(robot.effort_limits) & (robot.effort_limits > 0), robot.effort_limits, np.inf)
-    k1 = omega
-    # K2 = 2 omega M: the e2 loop M e2' = -K2 e2 is then -2 omega e2 in every mode, so a light
-    # joint is not shaken by its heavy parents (a heavily damped joint adds its d / omega)
-    Meff = 0.5 * (M + M.T) + np.diag(np.maximum(m - np.diag(M), 0.0))
-    K2 = 2.0 * omega * Meff
-    # the fastest closed-loop mode: omega sqrt(2 + lambda_max(M^-1 diag(m))) (K2 k1 and the barrier)
-    w_fast = omega * float(np.sqrt(2.0 + np.linalg.eigvals(np.linalg.solve(Meff, np.diag(m))).real.max()))
-    # c_i = theta m_i omega with theta <= mu / 2, mu = lambda_min(D^-1/2 M D^-1/2) (D = diag(m)):
-    # then K2 - 3 C >= omega (2 mu - 3 theta) D > 0, the proof's conditions (40) and (77)
-    d_half = 1.0 / np.sqrt(m)
-    mu = float(np.linalg.eigvalsh(d_half[:, None] * Meff * d_half[None, :]).min())
-    c = min(0.25, 0.5 * mu) * m * omega
-    kappa = m * omega**2 * b**2
-    barrier = LogBarrier(b, weight=_rounded(kappa))
-    # each joint's network input ranges: its signals divided by them, the grid at the corners of [-1, 1]^4
-    s_q = np.maximum(np.abs(nominal) + amp, b)
-    s_v = amp * w_ref + b * omega
-    s_a = amp * w_ref**2 + b * omega**2
-    s_x = np.stack([s_q, s_v, s_v, s_a], axis=1)
-    s_tau = np.stack([tau_s, s_q, s_v, s_v], axis=1)
-    network = RBFNetwork.grid(4, 2, -1.0, 1.0, eta=4.0, input_scale=[_rounded(row) for row in s_x])
-    dz_network = RBFNetwork.grid(4, 2, -1.0, 1.0, eta=4.0, input_scale=[_rounded(row) for row in s_tau])
-    gamma = 0.4 * tau_s / (omega * b)
-    sigma = 0.01 / gamma
-    if controller == "model-based":
-        ctrl: Controller = ModelBased(k1=k1, K2=_rounded_matrix(K2), barrier=barrier)
-    elif controller == "pd":
-        ctrl = PDGravity(kp=_rounded(4.0 * m * omega**2), kd=_rounded_matrix(2.0 * K2), barrier=Quadratic(b))
-    else:
-        kw: dict[str, Any] = dict(
-            k1=k1,
-            K2=_rounded_matrix(K2),
-            barrier=barrier,
-            network=network,
-            deadzone_network=dz_network,
-            gamma=_rounded(gamma),
-            gamma_tau=_rounded(gamma),
-            sigma=_rounded(sigma),
-            sigma_tau=_rounded(sigma),
-            e2_gain=_rounded(c),
-        )
-        if controller == "output-feedback":
-            vmax = amp * w_ref + 4.0 * omega * b
-            kw["observer"] = HighGainObserver(
-                eps=float(f"{0.05 / w_fast:.3g}"),
-                lam=(4.0,),
-                velocity_bound=_rounded(vmax),
-                dq0_estimate=_rounded(ref(0.0, n)[1]),  # the reference's, which the controller knows
-            )
-            ctrl = OutputFeedback(**kw)
-        else:
-            ctrl = StateFeedback(**kw)
-    br = np.minimum(0.05 * tau_s, 0.05 * effort)
-    dz = LinearDeadzone(b_r=_rounded(br), b_l=_rounded(-br), m_r=1.0, m_l=1.0)
-    dist = Disturbance(amplitude=_rounded(np.minimum(0.02 * tau_s, 0.02 * effort)))
-    notes = (
-        f"{robot.source}: generic defaults (nlinkbln.experiment.generic_defaults): bandwidth omega = {omega:.3g} rad/s "
-        f"on every joint, gains scaled by the effective inertias [{', '.join(f'{v:.3g}' for v in m)}]"
-    )
-    if robot.auto_locked:
-        notes += f"; gripper/finger joints locked by default: {', '.join(robot.auto_locked)} (--unlock NAME keeps one)"
-    unlimited = [j for j, e in zip(robot.joint_names, effort, strict=True) if not np.isfinite(e)]
-    if unlimited:
-        notes += f"; no effort limit in the URDF (0 or missing), so none is applied on: {', '.join(unlimited)}"
-    return Experiment(
-        robot=robot.source,
-        locked_joints=dict(robot.locked_joints),
-        controller=ctrl,
-        deadzone=dz,
-        disturbance=dist,
-        reference=ref,
-        dq0=_rounded(ref(0.0, n)[1]),
-        notes=notes,
-    )
-
-
-def _warn_at_the_ceiling(robot: RobotModel, g_acc: np.ndarray, omega: float, b: float) -> None:
-    """Warn, before any run, when the bandwidth ceiling leaves a joint's gravity load unheld.
-
-    The design holds joint i's gravity acceleration g_i = |G_i| / m_i with a spring of m_i omega^2
-    before the networks learn it: a static error of g_i / omega^2. Below the ceiling that is
-    GRAVITY_SHARE b by construction; at the ceiling a joint whose g_i / omega^2 exceeds b
-    (CEILING_SHARE) is held only by the barrier's steep wall, near the bound (a 20 g hand 0.6 m out
-    on a 3 kg arm: 5.2 b by the spring, 0.70 b reached under state feedback).
-    """
-    share = g_acc / (omega**2 * b)
-    i = int(np.argmax(share))
-    if omega < OMEGA_MAX or share[i] <= CEILING_SHARE:
-        return
-    need = float(np.sqrt(g_acc[i] / (GRAVITY_SHARE * b)))
-    warnings.warn(
-        f"{robot.source}: joint {robot.joint_names[i]!r} carries a gravity load of {g_acc[i]:.3g} rad/s^2 per unit "
-        f"inertia, which the generic design would hold at omega = {need:.3g} rad/s, but its bandwidth stops at "
-        f"{OMEGA_MAX:g} rad/s: its spring alone leaves {share[i]:.2g} b, so expect |e1| near the bound on that joint; "
-        f"lock it (--lock {robot.joint_names[i]}), or raise the bound to b >= {g_acc[i] / (CEILING_SHARE * omega**2):.3g} "
-        "or the gains (k1, K2, barrier weight) of that joint",
-        DesignWarning,
-        stacklevel=3,
-    )
-
-
-class DesignWarning(UserWarning):
-    """The generic design cannot give a robot its margin (see :func:`generic_defaults`)."""
-
-
-#: At the bandwidth ceiling, the static gravity error g_i / omega^2 (in units of b) above which
-#: the generic design warns.
-CEILING_SHARE = 1.0
-
-#: The share of its effort limit the gravity load at the nominal pose may take.
-HOLD_SHARE = 0.5
-
-
-def _holdable_pose(
-    robot: RobotModel, nominal: np.ndarray, lo: np.ndarray, hi: np.ndarray, finite: np.ndarray, rng: np.ndarray
-) -> np.ndarray:
-    """The nominal pose, or, when gravity there takes more than half of some joint's effort
-    limit, the pose among 256 seeded candidates in the middle 60 % of the ranges whose worst
-    joint needs the smallest share of its limit (Baxter's shoulder needs 52.9 of 50 N m at 0)."""
-    eff = np.where(np.isfinite(robot.effort_limits) & (robot.effort_limits > 0), robot.effort_limits, np.inf)
-
-    def worst(q: np.ndarray) -> float:
-        return float(np.max(np.abs(robot.gravity(q)) / eff))
-
-    if worst(nominal) <= HOLD_SHARE:
-        return nominal
-    gen = np.random.default_rng(0)
-    low = np.where(finite, lo + 0.2 * rng, -np.pi)
-    high = np.where(finite, hi - 0.2 * rng, np.pi)
-    candidates = [nominal] + [gen.uniform(low, high) for _ in range(256)]
-    return min(candidates, key=worst)
-
-
-def _rounded_matrix(a: np.ndarray) -> list[list[float]]:
-    """A symmetric matrix in 6 significant digits, kept symmetric and positive definite."""
-    r = [[float(f"{x:.6g}") for x in row] for row in 0.5 * (a + a.T)]
-    return [[0.5 * (r[i][j] + r[j][i]) for j in range(len(r))] for i in range(len(r))]
-
-
-def _rounded(v: Any) -> list[float]:
-    """Per-joint values in 4 significant digits (readable TOML, and exactly what is run)."""
-    return [float(f"{x:.4g}") for x in np.asarray(v, dtype=float)]
+        return getattr(design, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -329,7 +329,13 @@ def plot_joint_limit(
     fig.suptitle(title or f"{_joint_name(r, j)} against its {'upper' if upper_side else 'lower'} limit", fontsize=8)
     for v, name in ((lo[j], "lower"), (hi[j], "upper")):
         if np.isfinite(v):
-            a.axhline(v, color="0.25", ls="-.", lw=1.0, label="the limits" if name == "lower" or not np.isfinite(lo[j]) else None)
+            a.axhline(
+                v,
+                color="0.25",
+                ls="-.",
+                lw=1.0,
+                label="the limits" if name == "lower" or not np.isfinite(lo[j]) else None,
+            )
     a.plot(r.t, r.qd[:, j], "k--", lw=0.8, label="q_d")
     for k, rk in enumerate(results):
         a.plot(rk.t, rk.q[:, j], color=_colour(labels[k], k), label=labels[k], lw=0.9)

@@ -11,9 +11,7 @@ import dataclasses
 import importlib.resources
 import math
 import os
-import sys
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +19,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from ._io import quiet_stderr as _quiet_stderr
 from .exceptions import RobotModelError
 from .urdf import UrdfReport, inspect_urdf
 
@@ -34,8 +33,6 @@ __all__ = [
 ]
 
 #: Joint kinds nlinkbln supports, by Pinocchio short name prefix.
-#: The skeleton's link colours where the URDF gives none (RGBA).
-SKELETON_COLOURS = ((0.91, 0.45, 0.10, 1.0), (0.20, 0.24, 0.30, 1.0))
 _REVOLUTE = ("JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned")
 _CONTINUOUS = ("JointModelRUBX", "JointModelRUBY", "JointModelRUBZ", "JointModelRevoluteUnboundedUnaligned")
 _PRISMATIC = ("JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned")
@@ -410,44 +407,9 @@ class RobotModel:
         Raises:
             RobotModelError: ``"meshes"`` and a mesh cannot be found or read; an unknown ``visual``.
         """
-        if visual not in ("auto", "meshes", "skeleton"):
-            raise RobotModelError(f"visual must be auto, meshes or skeleton, got {visual!r}")
-        self.fallback_links: list[str] = []
-        if visual == "skeleton":
-            return self.model, self.skeleton_model()
-        from .meshes import loadable_visuals
+        from .meshes import visual_model
 
-        text, fallback, has_visuals = loadable_visuals(self.urdf_path, self.package_dirs)
-        if fallback and visual == "meshes":
-            raise RobotModelError(
-                f"{self.urdf_path}: the meshes of links {', '.join(fallback)} cannot be found or read; "
-                "use --visual auto (those links as the skeleton) or --visual skeleton"
-            )
-        if not has_visuals:  # nothing of the URDF's own is left to draw
-            self.fallback_links = sorted(fallback) or [self.model.names[j] for j in self._actuated]
-            return self.model, self.skeleton_model()
-        urdf = str(self.urdf_path)
-        try:
-            with _quiet_stderr():
-                full = pin.buildModelFromUrdf(urdf, mimic=self.mimic)
-                geom = pin.buildGeomFromUrdfString(
-                    full, text, pin.GeometryType.VISUAL, package_dirs=list(self.package_dirs)
-                )
-        except Exception as exc:  # what a C++ loader says is no use to the user: one line, no source path
-            raise RobotModelError(
-                f"{urdf}: cannot load the visual geometry ({type(exc).__name__}); use --visual skeleton"
-            ) from None
-        model = full
-        if self.locked_joints:
-            model, geoms = pin.buildReducedModel(full, [geom], *_lock_arguments(full, self.locked_joints))
-            geom = geoms[0]
-        if fallback:
-            joints = {f.parentJoint for f in model.frames if f.name in set(fallback)}
-            for obj in self.skeleton_model().geometryObjects:
-                if obj.parentJoint in joints:
-                    geom.addGeometryObject(obj)
-            self.fallback_links = sorted(fallback)
-        return model, geom
+        return visual_model(self, visual)
 
     def with_scaled_inertias(self, factors: Any) -> RobotModel:
         """A copy whose body k (after locking) has mass and rotational inertia times factors[k]."""
@@ -480,51 +442,9 @@ class RobotModel:
         and inertia (semi-axes a_k^2 = 5 (tr I - 2 I_k) / (2 m) on the principal axes), at the
         centre of mass, in the URDF's colour where it gives one.
         """
-        import coal
+        from .meshes import skeleton_model
 
-        m = self.model
-        geom = pin.GeometryModel()
-        colours = self.report.colours if self.report is not None else {}
-        children: dict[int, list[int]] = {}
-        for jid in range(1, m.njoints):
-            children.setdefault(m.parents[jid], []).append(jid)
-        scale = max(
-            [float(np.linalg.norm(m.jointPlacements[j].translation)) for j in range(1, m.njoints)]
-            + [float(np.linalg.norm(m.inertias[j].lever)) for j in range(1, m.njoints)]
-            + [0.1]
-        )
-        radius = 0.04 * scale
-        for jid in range(0, m.njoints):
-            body = next(
-                (f.name for f in m.frames if f.parentJoint == jid and f.type == pin.FrameType.BODY), m.names[jid]
-            )
-            # without a URDF colour: links alternate a warm orange and a dark slate, which stand out
-            # on meshcat's pale blue background (the old pale blue-grey did not)
-            rgba = np.array(colours.get(body, SKELETON_COLOURS[jid % 2]))
-            ends = [m.jointPlacements[c].translation for c in children.get(jid, [])]
-            if jid > 0 and not ends:
-                ends = [m.inertias[jid].lever]
-            for k, end in enumerate(ends):
-                length = float(np.linalg.norm(end))
-                if length < 1e-6:
-                    continue
-                placement = pin.SE3(_rotation_z_to(end / length), 0.5 * np.asarray(end))
-                obj = pin.GeometryObject(f"{body}_link{k}", jid, placement, coal.Capsule(radius, length))
-                obj.meshColor = rgba
-                geom.addGeometryObject(obj)
-            if jid == 0:
-                continue
-            inertia = m.inertias[jid]
-            if inertia.mass > 0:
-                vals, vecs = np.linalg.eigh(inertia.inertia)
-                axes = np.sqrt(np.maximum(5.0 * (vals.sum() - 2.0 * vals) / (2.0 * inertia.mass), 0.0))
-                axes = np.maximum(axes, 0.3 * radius)
-                if np.linalg.det(vecs) < 0:
-                    vecs[:, 0] *= -1
-                obj = pin.GeometryObject(f"{body}_inertia", jid, pin.SE3(vecs, inertia.lever), coal.Ellipsoid(*axes))
-                obj.meshColor = np.array([*rgba[:3], 0.6])
-                geom.addGeometryObject(obj)
-        return geom
+        return skeleton_model(self)
 
     def spec(self) -> dict[str, Any]:
         """What :func:`load_robot` needs to load this robot again."""
@@ -680,15 +600,6 @@ def load_robot(
     return RobotModel.from_example_robot_data(s, locked_joints=locked_joints, **kw)
 
 
-def _rotation_z_to(d: np.ndarray) -> np.ndarray:
-    """A rotation matrix whose z axis is the unit vector d."""
-    z = np.asarray(d, dtype=float)
-    a = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(a, z)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
-
-
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
@@ -720,22 +631,6 @@ def _check_joint_kinds(model: Any, urdf: Path) -> None:
 EXAMPLE_ROBOT_NOTES = {
     "ur3": "example-robot-data's 'ur3' loads ur5_robot.urdf, the UR5 model (ur3_gripper and ur3_limited are UR3s)",
 }
-
-
-@contextmanager
-def _quiet_stderr() -> Iterator[Callable[[], str]]:
-    """Capture what C++ code writes to file descriptor 2 (urdfdom's multi-line errors)."""
-    import tempfile
-
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile(mode="w+b") as tmp:
-        os.dup2(tmp.fileno(), 2)
-        try:
-            yield lambda: (tmp.seek(0), tmp.read().decode(errors="replace"))[1]
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
 
 
 def _default_package_dirs(urdf: Path) -> tuple[str, ...]:

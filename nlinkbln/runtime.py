@@ -343,7 +343,9 @@ class Runtime:
             raise BoundExceeded(self.plant.robot.joint_names[i], t, float(ratio[i]))
         self.exits += 1
         y0, n = self.work.y0, self.n
-        y0[:n] += np.clip(e1, -(1.0 - 1e-3) * ka, (1.0 - 1e-3) * kb) - e1  # q_d + the projected e1 (e1 as the law forms it)
+        y0[:n] += (
+            np.clip(e1, -(1.0 - 1e-3) * ka, (1.0 - 1e-3) * kb) - e1
+        )  # q_d + the projected e1 (e1 as the law forms it)
         self._evaluate(te)
 
     # ----------------------------------------------------------------- its state

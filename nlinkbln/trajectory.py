@@ -17,8 +17,8 @@ import numpy as np
 from numba import njit, types
 from numba.experimental import structref
 
-from ._checks import as_tuple, check_kind, per_joint
 from ._callback import call_address, class_function, compile_callback, pack_parameters
+from ._checks import as_tuple, check_kind, per_joint
 from ._records import FP, INT, IP, Record, RecordProxy, address, c_array, c_int_array, keep
 from ._serial import register, registrar
 from .exceptions import ConfigurationError

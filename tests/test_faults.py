@@ -183,7 +183,7 @@ def test_the_skeleton_stands_out_on_meshcat_blue() -> None:
     import tempfile as tf
 
     from nlinkbln.chain import serial_chain_urdf
-    from nlinkbln.robot import SKELETON_COLOURS
+    from nlinkbln.meshes import SKELETON_COLOURS
 
     with tf.TemporaryDirectory() as d:
         p = Path(d) / "c.urdf"

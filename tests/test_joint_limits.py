@@ -71,7 +71,9 @@ def test_alpha_dot_and_v1_dot_along_a_trajectory() -> None:
     plant = _plant()
 
     def e(t: float) -> tuple[np.ndarray, np.ndarray]:
-        return 0.004 * np.array([math.sin(3 * t), math.cos(2 * t)]), 0.004 * np.array([3 * math.cos(3 * t), -2 * math.sin(2 * t)])
+        return 0.004 * np.array([math.sin(3 * t), math.cos(2 * t)]), 0.004 * np.array(
+            [3 * math.cos(3 * t), -2 * math.sin(2 * t)]
+        )
 
     def at(t: float) -> dict[str, np.ndarray]:
         qd, dqd, _ = ref(t, 2)
@@ -134,7 +136,9 @@ def test_the_joint_limits_hold_where_the_default_bound_crosses(limited_urdf: Pat
 
 
 def test_a_reference_outside_a_range_is_refused_naming_the_joint_and_time(limited_urdf: Path) -> None:
-    exp = dataclasses.replace(_experiment(limited_urdf, "state-feedback"), reference=nb.Sinusoid(amplitude=(0.36, 0.1), offset=0.0))
+    exp = dataclasses.replace(
+        _experiment(limited_urdf, "state-feedback"), reference=nb.Sinusoid(amplitude=(0.36, 0.1), offset=0.0)
+    )
     with pytest.raises(nb.ConfigurationError) as info:
         exp.with_joint_limits().build()
     msg = str(info.value)
@@ -169,7 +173,11 @@ def test_the_command_line_and_toml_read_the_urdf_limits(limited_urdf: Path, tmp_
     np.testing.assert_allclose(r.kb[:, 1], 3.14159 - r.qd[:, 1], rtol=1e-12)
     bad = subprocess.run([str(exe), "simulate", "--robot", str(limited_urdf), "--intersect-bound", "0.01",
                           "--print-config"], capture_output=True, text=True)  # fmt: skip
-    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "--intersect-bound needs --bound joint-limits" in bad.stderr
+    assert (
+        bad.returncode == 2
+        and bad.stderr.count("\n") == 1
+        and "--intersect-bound needs --bound joint-limits" in bad.stderr
+    )
 
 
 @pytest.mark.parametrize("robot", ["paper-2dof", "ur5"])
@@ -195,7 +203,9 @@ def test_the_velocity_limited_law_is_computed_torque_with_the_e2_barrier() -> No
     robot = nb.load_robot("paper-2dof")
     plant = nb.Plant(robot, deadzone=nb.NoDeadzone(), disturbance=nb.Disturbance.none())
     kc = np.array([2.0, 3.0])
-    ctrl = nb.ModelBased(k1=4.0, K2=(6.0, 7.0), barrier=nb.LogBarrier(0.01), velocity_limits=True, velocity_bound=tuple(kc))
+    ctrl = nb.ModelBased(
+        k1=4.0, K2=(6.0, 7.0), barrier=nb.LogBarrier(0.01), velocity_limits=True, velocity_bound=tuple(kc)
+    )
     t = 0.4
     qd, dqd, ddqd = nb.Sinusoid.paper()(t, 2)
     q, dq = qd + np.array([0.003, -0.004]), dqd + np.array([0.2, -0.1])
