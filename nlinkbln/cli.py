@@ -12,7 +12,7 @@ import json
 import sys
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -99,6 +99,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     def add(name: str, help_: str) -> argparse.ArgumentParser:
+        """A subcommand's parser, with its examples (and for simulate the exit codes) as epilog."""
         sp = sub.add_parser(
             name,
             help=help_,
@@ -109,6 +110,18 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
         return sp
 
+    _add_simulate(add)
+    _add_reproduce(add)
+    _add_record(add)
+    _add_check(add)
+    _add_sweep(add)
+    _add_robots_and_info(add)
+    _add_bench(add)
+    return p
+
+
+def _add_simulate(add: Callable[[str, str], argparse.ArgumentParser]) -> None:
+    """``nlinkbln simulate``'s options."""
     s = add("simulate", "simulate one controlled run and write result.npz, summary.json and plots")
     s.add_argument("--robot", help="built-in name, example-robot-data name or URDF path (default: paper-2dof)")
     s.add_argument(
@@ -187,6 +200,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     s.add_argument("--quiet", action="store_true", help="no progress bar or notes")
 
+
+def _add_reproduce(add: Callable[[str, str], argparse.ArgumentParser]) -> None:
+    """``nlinkbln reproduce``'s options."""
     r = add("reproduce", "run the paper's 12 cases (+3 for claim 5), write figures 5-14, summary, claims, report")
     r.add_argument("--out", type=Path, default=Path("results"), metavar="DIR", help="output folder (default results/)")
     r.add_argument("--jobs", type=int, metavar="N", help="parallel processes (default: all cores)")
@@ -195,6 +211,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--strict", action="store_true", help="exit 1 when a claim does not hold")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
 
+
+def _add_record(add: Callable[[str, str], argparse.ArgumentParser]) -> None:
+    """``nlinkbln record``'s options."""
     rc = add("record", "turn a saved result into a self-contained meshcat HTML animation")
     rc.add_argument("result", type=Path, metavar="RESULT.npz", help="a result written by simulate or reproduce")
     rc.add_argument("--out", type=Path, required=True, metavar="HTML", help="the HTML file to write")
@@ -208,6 +227,9 @@ def _parser() -> argparse.ArgumentParser:
         help="the URDF's meshes, a skeleton from the model, or meshes when all are found (default)",
     )
 
+
+def _add_check(add: Callable[[str, str], argparse.ArgumentParser]) -> None:
+    """``nlinkbln check``'s options."""
     ck = add("check", "run the four controllers on robots with their defaults and print one conformance table")
     ck.add_argument("specs", nargs="*", metavar="SPEC", help="robots (names or URDF paths)")
     ck.add_argument("--all", action="store_true", help="every fixed-base example-robot-data arm and paper-2dof")
@@ -230,6 +252,9 @@ def _parser() -> argparse.ArgumentParser:
         help="an experiment file as the base (its robot when no SPEC is given; each controller's design)",
     )  # fmt: skip
 
+
+def _add_sweep(add: Callable[[str, str], argparse.ArgumentParser]) -> None:
+    """``nlinkbln sweep``'s options."""
     sw = add("sweep", "run an experiment over a grid of settings (and noise seeds) in local processes")
     sw.add_argument("sweep_file", nargs="?", type=Path, metavar="SWEEP.toml", help="a sweep file (see the examples)")
     sw.add_argument("--robot", help="base robot (default: paper-2dof)")
@@ -255,12 +280,18 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--dask-local", type=int, metavar="N", help="start a Dask LocalCluster of N worker processes")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
 
+
+def _add_robots_and_info(add: Callable[[str, str], argparse.ArgumentParser]) -> None:
+    """``nlinkbln robots`` and ``nlinkbln info``'s options."""
     add("robots", "list the built-in and example-robot-data robots")
     i = add("info", "print a robot's joints: types, limits, masses")
     i.add_argument("spec", metavar="SPEC", help="built-in name, example-robot-data name or URDF path")
     i.add_argument("--lock", action="append", default=None, metavar="JOINT", help="freeze a joint (repeatable)")
     i.add_argument("--unlock", action="append", default=None, metavar="JOINT", help="keep a default-locked joint free")
 
+
+def _add_bench(add: Callable[[str, str], argparse.ArgumentParser]) -> None:
+    """``nlinkbln bench``'s options."""
     b = add("bench", "time the simulator: us per RK4 step, and RK4 vs adaptive at equal accuracy")
     b.add_argument("--json", action="store_true", help="print a JSON list")
     b.add_argument("--repeats", type=int, default=5, help="repeats per case (median reported)")
@@ -271,7 +302,6 @@ def _parser() -> argparse.ArgumentParser:
         default="all",
         help="us per RK4 step, the integrators at equal accuracy, sweep points per minute, Runtime.step cost, or all",
     )
-    return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
