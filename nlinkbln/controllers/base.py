@@ -13,7 +13,9 @@ from .._serial import to_plain
 from ..barriers import Barrier
 from ..exceptions import ConfigurationError
 
-__all__ = ["CONTROLLERS", "TERMS", "Controller", "GainWarning", "register_controller", "resolve_controller"]
+__all__ = [
+    "CONTROLLERS", "TERMS", "Controller", "GainWarning", "Part", "StatePart", "register_controller", "resolve_controller",
+]  # fmt: skip
 
 #: The Pinocchio terms a controller's stage can ask for: none; the gravity vector G(q) (passed
 #: as R, with C = 0); or R = RNEA(q, q', alpha') = M alpha' + C q' + G and the Coriolis matrix C.
@@ -42,6 +44,23 @@ class StatePart(NamedTuple):
     maps: Any = None
 
 
+class Part(NamedTuple):
+    """One named part of z as a controller declares it (:meth:`Controller.state`).
+
+    Attributes:
+        shape: Its shape (row-major in z).
+        joint_axis: The axis that indexes the joint (default the last: ``(nodes, n)`` weights, ``(n,)``).
+        weights: It holds network weights (drawn by the weight-norm plots).
+        advance: How a loop at a fixed period advances it: ``"euler"``, ``"observer"`` or ``"filter"``
+            (see :class:`StatePart`).
+    """
+
+    shape: tuple[int, ...]
+    joint_axis: int = -1
+    weights: bool = False
+    advance: str = "euler"
+
+
 class GainWarning(UserWarning):
     """The gains break a sufficient condition of the paper's stability proof."""
 
@@ -62,7 +81,7 @@ class Controller:
       state and the errors, the loop evaluates the terms at that state, and
       ``finish(s, t, h, sys, law, R, C) -> flag`` completes the stage;
     * :meth:`law`: the record ``law`` its kernels read (validates the parameters);
-    * ``state_size``, ``initial_state``, ``state_joints``, ``weight_blocks`` for z.
+    * :meth:`state` (the named parts of z, described once) and :meth:`initial_state`.
 
     The loops of :mod:`nlinkbln.simulate` and :class:`~nlinkbln.runtime.Runtime` are written
     once against this interface and name no concrete controller. A controller defined outside
@@ -108,9 +127,49 @@ class Controller:
             )
         return self.barrier.bound(n)
 
+    # ---- z, described once: :meth:`state`; the rest is derived from it -----------------
+    def state(self, n: int) -> dict[str, Any]:
+        """The named parts of the controller's state z, in order (z is their concatenation, each
+        row-major): name -> :class:`Part` (or just its shape, a part advanced by Euler whose last
+        axis is the joint). The one description of z: :meth:`state_size`, :meth:`state_parts`,
+        :meth:`state_joints`, :meth:`weight_blocks` and :meth:`state_layout` derive from it.
+        Default: no state."""
+        return {}
+
+    def _parts(self, n: int) -> list[tuple[str, Part, slice]]:
+        """(name, part, slice) of each part of :meth:`state`, checked.
+
+        Raises:
+            ConfigurationError: state() is not a dict of names to shapes (or Parts) of sizes >= 0.
+        """
+        owner = type(self).__name__
+        st = self.state(n)
+        if not isinstance(st, dict):
+            raise ConfigurationError(f"{owner}.state() must return a dict name -> shape, got {type(st).__name__}")
+        out, at = [], 0
+        for name, spec in st.items():
+            if isinstance(spec, Part):
+                part = spec
+            else:
+                shp = (spec,) if isinstance(spec, (int, np.integer)) else spec
+                try:
+                    part = Part(tuple(shp))
+                except TypeError:
+                    part = Part((-1,))
+            if not isinstance(name, str) or not all(isinstance(d, (int, np.integer)) and d >= 0 for d in part.shape):
+                raise ConfigurationError(
+                    f"{owner}.state(): part {name!r} must map a name to a shape of sizes >= 0, got {spec!r}"
+                )
+            part = part._replace(shape=tuple(int(d) for d in part.shape))
+            size = int(np.prod(part.shape)) if part.shape else 1
+            out.append((name, part, slice(at, at + size)))
+            at += size
+        return out
+
     def state_size(self, n: int) -> int:
         """Length of z for n joints."""
-        return 0
+        parts = self._parts(n)
+        return parts[-1][2].stop if parts else 0
 
     def initial_state(self, n: int, q0: np.ndarray, dq0: np.ndarray) -> np.ndarray:
         """z(0)."""
@@ -118,27 +177,35 @@ class Controller:
 
     def state_joints(self, n: int) -> np.ndarray:
         """The joint each entry of z belongs to (int array of length ``state_size(n)``)."""
-        return np.zeros(self.state_size(n), dtype=int)
+        out = [np.zeros(0, dtype=int)]
+        for _, part, _ in self._parts(n):
+            idx = np.indices(part.shape)[part.joint_axis].ravel() if part.shape else np.zeros(1, dtype=int)
+            out.append(np.minimum(idx, max(n - 1, 0)))
+        return np.concatenate(out)
 
     def state_parts(self, n: int) -> dict[str, slice]:
-        """The named parts of z: ``W``, ``W_tau`` (network weights, nodes x n row-major), ``pi``
-        (observer, n x r) and ``tau_f`` (torque filter), those this controller has."""
-        return {}
+        """The named parts of z as slices: for the RBF controllers ``W``, ``W_tau`` (network weights,
+        nodes x n row-major), ``pi`` (observer, n x r) and ``tau_f`` (torque filter), those it has."""
+        return {name: sl for name, _, sl in self._parts(n)}
 
     def weight_blocks(self, n: int) -> list[tuple[str, slice]]:
         """Named slices of z that hold network weights (for the weight-norm plots)."""
-        return []
+        return [(name, sl) for name, part, sl in self._parts(n) if part.weights]
 
     def state_layout(self, n: int, dt: float) -> list[StatePart]:
-        """How a loop at period dt (:class:`~nlinkbln.runtime.Runtime`) advances each named part of z.
+        """How a loop at period dt (:class:`~nlinkbln.runtime.Runtime`) advances each named part of z:
+        by explicit Euler on the law's slope, or, for a part that is linear in itself
+        (``Part.advance`` ``"observer"`` or ``"filter"``), by the exact maps :meth:`exact_maps` gives."""
+        return [
+            StatePart(
+                name, sl, part.advance, part.shape, None if part.advance == "euler" else self.exact_maps(name, n, dt)
+            )
+            for name, part, sl in self._parts(n)
+        ]
 
-        The default: every part of :meth:`state_parts` (or, without names, the whole z as ``"z"``)
-        by explicit Euler on the law's slope, in its flat shape. A controller whose parts are linear
-        in themselves overrides it to give their exact maps (the RBF controllers' observer and
-        torque filter).
-        """
-        parts = self.state_parts(n) or ({"z": slice(0, self.state_size(n))} if self.state_size(n) else {})
-        return [StatePart(name, sl, "euler", (sl.stop - sl.start,)) for name, sl in parts.items()]
+    def exact_maps(self, name: str, n: int, dt: float) -> Any:
+        """The exact maps over dt of a part advanced as ``"observer"`` or ``"filter"`` (see :class:`StatePart`)."""
+        raise NotImplementedError(f"{type(self).__name__} declares part {name!r} exact but gives no exact_maps")
 
     def for_run(self, plant: Any, reference: Any, duration: float) -> Controller:
         """This controller made concrete for a run of ``duration`` seconds on ``plant`` tracking

@@ -207,33 +207,6 @@ class Law(Controller):
         matrix) as an (n, n) array, or a one-line ConfigurationError naming ``name``."""
         return gain_matrix(name, value, n)
 
-    # the Controller interface, derived from the declarations ----------------------------
-    def state_parts(self, n: int) -> dict[str, slice]:  # noqa: D102
-        parts, at = {}, 0
-        for name, shape in self._state(n).items():
-            size = int(np.prod(shape))
-            parts[name] = slice(at, at + size)
-            at += size
-        return parts
-
-    def state_size(self, n: int) -> int:  # noqa: D102
-        return sum(int(np.prod(s)) for s in self._state(n).values())
-
-    def _state(self, n: int) -> dict[str, tuple[int, ...]]:
-        st = self.state(n)
-        owner = type(self).__name__
-        if not isinstance(st, dict):
-            raise ConfigurationError(f"{owner}.state() must return a dict name -> shape, got {type(st).__name__}")
-        out = {}
-        for name, shape in st.items():
-            shp = (shape,) if isinstance(shape, (int, np.integer)) else tuple(shape)
-            if not isinstance(name, str) or not all(isinstance(d, (int, np.integer)) and d >= 0 for d in shp):
-                raise ConfigurationError(
-                    f"{owner}.state(): part {name!r} must map a name to a shape of sizes >= 0, got {shape!r}"
-                )
-            out[name] = tuple(int(d) for d in shp)
-        return out
-
     def law(self, plant: Any) -> LawRecord:
         """The record of the package's stage kernels for this law (packs and checks the parameters,
         compiles the law's wrapper the first time in this process)."""

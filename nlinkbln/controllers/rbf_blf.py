@@ -22,7 +22,7 @@ from ..exceptions import ConfigurationError
 from ..observer import OBSERVER_T, HighGainObserver, derivative, estimate
 from ..plant import plant_input
 from ..rbf import NETWORK_T, RBFNetwork, empty_network_record, network
-from .base import Controller, StatePart, register_controller
+from .base import Controller, Part, register_controller
 from .common import errors
 
 __all__ = ["OutputFeedback", "StateFeedback"]
@@ -263,49 +263,28 @@ class StateFeedback(Controller):
     def _filter_size(self, n: int) -> int:
         return n if self.tau_feedback == "filtered" and self.deadzone_network is not None else 0
 
-    def state_size(self, n: int) -> int:  # noqa: D102
+    def state(self, n: int) -> dict[str, Part]:
+        """``W`` (N1 x n) and ``W_tau`` (N2 x n) network weights (column i is joint i's), then for output
+        feedback ``pi`` (n x r, the observer, exact), then ``tau_f`` (n, the torque filter, exact)."""
         N1, N2 = self._nodes()
-        return (N1 + N2) * n + self._filter_size(n)
-
-    def state_joints(self, n: int) -> np.ndarray:  # noqa: D102
-        # weights (N x n) row-major: column i is joint i's; the torque filter: one per joint
-        N1, N2 = self._nodes()
-        return np.concatenate([np.tile(np.arange(n), N1 + N2), np.arange(self._filter_size(n)) % max(n, 1)])
-
-    def state_parts(self, n: int) -> dict[str, slice]:  # noqa: D102
-        N1, N2 = self._nodes()
-        parts = {"W": slice(0, N1 * n)}
+        parts = {"W": Part((N1, n), weights=True)}
         if N2:
-            parts["W_tau"] = slice(N1 * n, (N1 + N2) * n)
+            parts["W_tau"] = Part((N2, n), weights=True)
         if self.output_feedback:
-            parts["pi"] = self.observer_block(n)  # type: ignore[attr-defined]
-        f = self._filter_size(n)
-        if f:
-            size = self.state_size(n)
-            parts["tau_f"] = slice(size - f, size)
+            parts["pi"] = Part((n, self.observer.order), joint_axis=0, advance="observer")  # type: ignore[attr-defined]
+        if self._filter_size(n):
+            parts["tau_f"] = Part((n,), advance="filter")
         return parts
 
-    def state_layout(self, n: int, dt: float) -> list[StatePart]:  # noqa: D102
-        # the weights by Euler; the observer, linear in its own state, and the torque filter exactly
-        N1, N2 = self._nodes()
-        out = []
-        for name, sl in self.state_parts(n).items():
-            if name == "pi":
-                obs = self.observer  # type: ignore[attr-defined]
-                phi, gam, _ = obs.step_maps(dt)
-                out.append(StatePart(name, sl, "observer", (n, obs.order), (phi, gam, obs.record(n))))
-            elif name == "tau_f":
-                out.append(StatePart(name, sl, "filter", (n,), math.exp(-dt / self.tau_filter_time)))
-            else:
-                out.append(StatePart(name, sl, "euler", (N1 if name == "W" else N2, n)))
-        return out
-
-    def weight_blocks(self, n: int) -> list[tuple[str, slice]]:  # noqa: D102
-        N1, N2 = self._nodes()
-        blocks = [("W", slice(0, N1 * n))]
-        if N2:
-            blocks.append(("W_tau", slice(N1 * n, (N1 + N2) * n)))
-        return blocks
+    def exact_maps(self, name: str, n: int, dt: float) -> Any:
+        """The observer's (Phi, Gamma, its record) and the torque filter's decay over dt."""
+        if name == "pi":
+            obs = self.observer  # type: ignore[attr-defined]
+            phi, gam, _ = obs.step_maps(dt)
+            return (phi, gam, obs.record(n))
+        if name == "tau_f":
+            return math.exp(-dt / self.tau_filter_time)
+        return super().exact_maps(name, n, dt)
 
     def law(self, plant: Any) -> RBFLawRecord:  # noqa: D102
         return self._law(plant.n, None)
@@ -370,19 +349,9 @@ class OutputFeedback(StateFeedback):
         if not isinstance(self.observer, HighGainObserver):
             raise ConfigurationError(f"observer must be a HighGainObserver, got {self.observer!r}")
 
-    def state_size(self, n: int) -> int:  # noqa: D102
-        return super().state_size(n) + n * self.observer.order
-
-    def state_joints(self, n: int) -> np.ndarray:  # noqa: D102
-        sj = super().state_joints(n)
-        blk = self.observer_block(n)
-        obs = np.repeat(np.arange(n), self.observer.order)  # pi[i, j] at i * r + j
-        return np.concatenate([sj[: blk.start], obs, sj[blk.start :]])
-
     def observer_block(self, n: int) -> slice:
         """The slice of z holding pi, row-major (n, r): after the weights, before the filter."""
-        start = sum(self._nodes()) * n
-        return slice(start, start + n * self.observer.order)
+        return self.state_parts(n)["pi"]
 
     def initial_state(self, n: int, q0: np.ndarray, dq0: np.ndarray) -> np.ndarray:  # noqa: D102
         z = np.zeros(self.state_size(n))
