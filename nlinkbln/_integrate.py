@@ -93,6 +93,7 @@ WORK_T = WorkType(
         ("tau", FP), ("dtau", FP), ("e1", FP), ("e2", FP), ("qd", FP), ("dqd", FP),
         ("x2", FP), ("fdis", FP), ("bar", FP), ("ka", FP), ("kb", FP),  # rows of out (ka, kb: -ka < e1 < kb)
         ("ddqd", FP), ("alpha", FP), ("dalpha", FP),  # q_d'', alpha (17), alpha'
+        ("ex_lo", INT), ("ex_hi", INT),  # y[ex_lo:ex_hi]: computed exactly by the stage, out of the error estimate
         ("acc", FP),  # the acceleration the law's RNEA is evaluated at (alpha', or alpha' + v: velocity limits)
     ]
 )  # fmt: skip
@@ -102,6 +103,7 @@ WORK_T = WorkType(
 def _new_work(integrator, y0, ys, k, qp, u, tau_hold, out, rec, ddqd, alpha, dalpha, acc):
     r = structref.new(WORK_T)
     r.integrator, r.n, r.ny = integrator, u.size, y0.size
+    r.ex_lo, r.ex_hi = 0, 0
     r.y0, r.ys, r.k, r.qp = address(y0), address(ys), address(k), address(qp)
     r.u, r.tau_hold, r.out, r.rec = address(u), address(tau_hold), address(out), address(rec)
     r.tau, r.dtau, r.e1, r.e2, r.qd = (
@@ -131,6 +133,11 @@ class Workspace:
         arrays += (self.ddqd, self.alpha, self.dalpha, self.acc)
         self.record = keep(_new_work(integrator, *arrays), arrays)
 
+    def set_exact(self, block: slice | None) -> None:
+        """The slice of z (None: none) its stage kernel computes exactly: left out of Dormand-Prince's error."""
+        lo, hi = (0, 0) if block is None else (2 * self.n + block.start, 2 * self.n + block.stop)
+        _set_exact(self.record, lo, hi)
+
     def set_integrator(self, integrator: int) -> None:
         """Switch the stage tableau (RK4 or Dormand-Prince)."""
         _set_integrator(self.record, integrator)
@@ -146,6 +153,11 @@ class Workspace:
     def zdot(self) -> np.ndarray:
         """The controller's state slope at stage 0 (a view)."""
         return self.k[0, 2 * self.n :]
+
+
+@njit(cache=True)
+def _set_exact(work, lo, hi):
+    work.ex_lo, work.ex_hi = lo, hi
 
 
 @njit(cache=True)
@@ -269,7 +281,10 @@ def dp_error(h, work, ddq_last, rtol, atol):
         k[6 * ny + n + i] = ddq_last[i]
     err = 0.0
     jmax = 0
+    lo, hi = work.ex_lo, work.ex_hi
     for j in range(ny):
+        if lo <= j < hi:  # computed exactly by the stage kernel
+            continue
         acc = 0.0
         for m in range(7):
             acc += DP_E[m] * k[m * ny + j]

@@ -56,6 +56,7 @@ class System:
         n = robot.n
         self.n, self.nz = n, controller.state_size(n)
         self.work = Workspace(n, robot.model.nq, self.nz, integrator)
+        self.work.set_exact(controller.exact_block(n))
         self.external = np.zeros((3, n))
         ref = reference.record(n, self.external)
         self.law = controller.law(plant)

@@ -14,6 +14,7 @@ The kernels :func:`estimate` and :func:`derivative` read an :class:`ObserverReco
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -231,3 +232,104 @@ def _expm(A: np.ndarray) -> np.ndarray:
     for _ in range(s):
         E = E @ E
     return E
+
+
+# ---- the observer integrated exactly inside the integrator's stages ------------------------
+# Output feedback's observer is linear in its own state with q as its input, and stiff (poles near
+# -1/eps). Instead of stepping it with the explicit Runge-Kutta stages, whose stability would then
+# set the step (h < 3.3 eps / |pole|), the stage kernel computes pi at each stage exactly for q
+# interpolated by the cubic Hermite polynomial through (q, q') at the step's start and at the
+# stage: pi(tau) = Phi(tau) pi(0) + sum_j J_j(tau) w_j, with q(s) = w0 + w1 s + w2 s^2/2 + w3 s^3/6
+# (Van Loan: Phi and J_j are blocks of exp(tau M), M = [[A, B, 0, 0, 0], [0, 0, 1, 0, 0], ...]).
+# The interpolation's error is O(tau^4 q''''), so the observer keeps the integrator's order in the
+# plant's step, whatever eps.
+
+#: The augmented matrix's size over the observer's order: the input's cubic (4 states).
+AUG = 4
+#: Slots of cached maps: one per stage code (stages 0-6 and the RK4 finish, 7).
+MAP_SLOTS = 8
+
+
+def augmented_matrix(obs: HighGainObserver) -> np.ndarray:
+    """M (r + 4, r + 4) = [[A, B, 0, 0, 0], [0, 0, 1, 0, 0], [0, 0, 0, 1, 0], [0, 0, 0, 0, 1], [0, ...]]."""
+    A, B = obs.matrices()
+    r = obs.order
+    M = np.zeros((r + AUG, r + AUG))
+    M[:r, :r] = A
+    M[:r, r] = B
+    for j in range(AUG - 1):
+        M[r + j, r + j + 1] = 1.0
+    return M
+
+
+@njit(cache=True, inline="always")
+def _matmul(a, b, c, m):
+    """c = a b for m x m row-major pointers (c distinct from a and b)."""
+    for i in range(m):
+        for j in range(m):
+            acc = 0.0
+            for k in range(m):
+                acc += a[i * m + k] * b[k * m + j]
+            c[i * m + j] = acc
+
+
+@njit(cache=True)
+def expm_scaled(M, tau, m, out, t1, t2):
+    """out = exp(tau M) for an m x m row-major M (pointers; t1, t2 scratch of m*m): scaling and
+    squaring with a degree-18 Taylor series (as :func:`_expm`)."""
+    norm = 0.0
+    for j in range(m):
+        col = 0.0
+        for i in range(m):
+            col += abs(M[i * m + j])
+        norm = max(norm, col)
+    norm *= abs(tau)
+    s = 0
+    if norm > 0.25:
+        s = int(math.ceil(math.log2(norm / 0.25)))
+    sc = tau / (2.0**s)
+    mm = m * m
+    for k in range(mm):  # out = I, t1 (the term) = I
+        v = 1.0 if k % (m + 1) == 0 else 0.0
+        out[k] = v
+        t1[k] = v
+    for k in range(1, 19):
+        _matmul(t1, M, t2, m)  # t2 = term M
+        f = sc / k
+        for q in range(mm):
+            t1[q] = t2[q] * f
+            out[q] += t1[q]
+    for _ in range(s):
+        _matmul(out, out, t2, m)
+        for q in range(mm):
+            out[q] = t2[q]
+
+
+@njit(cache=True)
+def hermite_maps(M, r, tau, maps, E, t1, t2):
+    """Phi (r, r) then J (r, 4) of exp(tau M) into ``maps`` (r r + 4 r entries); E, t1, t2 scratch."""
+    m = r + AUG
+    expm_scaled(M, tau, m, E, t1, t2)
+    for i in range(r):
+        for j in range(r):
+            maps[i * r + j] = E[i * m + j]
+        for j in range(AUG):
+            maps[r * r + i * AUG + j] = E[i * m + r + j]
+
+
+@njit(cache=True, inline="always")
+def exact_pi(maps, r, n, pi0, q0, v0, q1, v1, tau, out):
+    """pi at tau for each joint from pi0 (n r), the cubic Hermite of q through (q0, v0) at 0 and
+    (q1, v1) at tau, with the maps of :func:`hermite_maps` for tau (``out`` distinct from pi0)."""
+    o = r * r
+    for i in range(n):
+        dq = (q1[i] - q0[i]) / tau
+        a = (3.0 * dq - 2.0 * v0[i] - v1[i]) / tau
+        b = (-2.0 * dq + v0[i] + v1[i]) / (tau * tau)
+        w0, w1, w2, w3 = q0[i], v0[i], 2.0 * a, 6.0 * b
+        for k in range(r):
+            acc = maps[o + k * AUG] * w0 + maps[o + k * AUG + 1] * w1 + maps[o + k * AUG + 2] * w2
+            acc += maps[o + k * AUG + 3] * w3
+            for j in range(r):
+                acc += maps[k * r + j] * pi0[i * r + j]
+            out[i * r + k] = acc

@@ -24,9 +24,12 @@ def _state(ctrl: nb.Controller, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).normal(0, 0.3, ctrl.state_size(2))
 
 
-@pytest.mark.parametrize("ctrl", [nb.StateFeedback(), nb.OutputFeedback(), nb.ModelBased()], ids=["sf", "of", "mb"])
+@pytest.mark.parametrize(
+    "ctrl", [nb.StateFeedback(), nb.OutputFeedback(observer_steps="explicit"), nb.ModelBased()], ids=["sf", "of", "mb"]
+)
 def test_simulator_is_a_textbook_rk4_of_evaluate(plant: nb.Plant, ctrl: nb.Controller) -> None:
-    """y' = f(t, y) with f from evaluate() (y = [q, q', z]), classic RK4 at h: the same numbers."""
+    """y' = f(t, y) with f from evaluate() (y = [q, q', z]), classic RK4 at h: the same numbers
+    (output feedback with its observer stepped by the RK4 stages; the exact observer: below)."""
     n, h, steps = 2, 1e-4, 12
     ref = nb.Sinusoid.paper()
     q0, dq0 = np.array([0.0005, -0.0005]), np.array([0.05, 0.05])  # near the reference's start
@@ -167,3 +170,75 @@ def test_a_run_with_disturbance_noise_reads_the_held_samples(plant: nb.Plant) ->
     np.testing.assert_allclose(r.fdis, expected, rtol=1e-12, atol=1e-14)
     assert r.status == "completed" and np.abs(r.e1).max() < B
     assert np.abs(r.e1 - quiet.e1).max() > 1e-7  # the noise moves the arm
+
+
+def test_the_exact_observer_maps_solve_its_ode_for_a_cubic_input() -> None:
+    """hermite_maps + exact_pi: pi(tau) for q the cubic Hermite through (q0, v0), (q1, v1) equals a
+    fine RK4 integration of eps pi1' = pi2, eps pi2' = -lambda pi2 - pi1 + q (and order 3), for
+    tau from 0.05 eps to 20 eps (the stiff end the explicit stages could not take)."""
+    from numba import njit
+
+    from nlinkbln._records import address
+    from nlinkbln.observer import AUG, augmented_matrix, exact_pi, hermite_maps
+
+    @njit
+    def run(M, r, tau, pi0, q0, v0, q1, v1):
+        m = r + AUG
+        maps = np.zeros(r * r + AUG * r)
+        E, t1, t2 = np.zeros(m * m), np.zeros(m * m), np.zeros(m * m)
+        hermite_maps(address(M), r, tau, address(maps), address(E), address(t1), address(t2))
+        out = np.zeros(pi0.size)
+        exact_pi(address(maps), r, q0.size, address(pi0), address(q0), address(v0), address(q1), address(v1), tau,
+                 address(out))  # fmt: skip
+        return out
+
+    for lam in ((4.0,), (3.0, 3.0)):
+        obs = nb.HighGainObserver(eps=5e-4, lam=lam)
+        A, B = obs.matrices()
+        r = obs.order
+        M = np.ascontiguousarray(augmented_matrix(obs).ravel())
+        q0, v0, q1, v1 = np.array([0.1]), np.array([0.4]), np.array([0.1003]), np.array([0.2])
+        pi0 = np.linspace(0.09, 0.0, r) * np.array([1.0] + [1e-3] * (r - 1))
+        for tau in (0.05 * obs.eps, obs.eps, 20 * obs.eps):
+            dq = (q1 - q0) / tau
+            a, b = (3 * dq - 2 * v0 - v1) / tau, (-2 * dq + v0 + v1) / tau**2
+            coef = (q0[0], v0[0], float(a[0]), float(b[0]))
+
+            def f(s: float, p: np.ndarray, coef: tuple = coef, A: np.ndarray = A, B: np.ndarray = B) -> np.ndarray:
+                return A @ p + B * (coef[0] + coef[1] * s + coef[2] * s * s + coef[3] * s**3)
+
+            p, m = pi0.copy(), 20000
+            hh = tau / m
+            for k in range(m):
+                s = k * hh
+                k1 = f(s, p)
+                k2 = f(s + hh / 2, p + hh / 2 * k1)
+                k3 = f(s + hh / 2, p + hh / 2 * k2)
+                k4 = f(s + hh, p + hh * k3)
+                p = p + hh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            got = run(M, r, tau, np.ascontiguousarray(pi0), q0, v0, q1, v1)
+            np.testing.assert_allclose(got, p, rtol=1e-9, atol=1e-13)
+
+
+def test_the_exact_observer_keeps_the_accuracy_and_takes_steps_the_explicit_one_cannot(
+    paper_robot: nb.RobotModel,
+) -> None:
+    """Output feedback over 0.3 s (a linear deadzone: the paper's kinks make any two discretisations
+    of its 200 Hz chatter part) against a run at dt = 1e-6 (explicit): with the observer computed
+    exactly at each stage, RK4 at 2.5e-4 is as close as the explicit observer at that step
+    (|q - q_fine| < 1e-7 rad), and at 5e-4, beyond the explicit observer's stability limit
+    (refused), it still follows within 1e-6 rad."""
+    ref = nb.Sinusoid.paper()
+    plant = nb.Plant(paper_robot, deadzone=nb.LinearDeadzone())
+    fine = nb.simulate(plant, nb.OutputFeedback(k1=50.0, K2=50.0, observer_steps="explicit"), ref, duration=0.3,
+                       integrator="rk4", dt=1e-6, record_every=1000)  # fmt: skip
+    errs = {}
+    for steps, dt in (("exact", 2.5e-4), ("explicit", 2.5e-4), ("exact", 5e-4)):
+        c = nb.OutputFeedback(k1=50.0, K2=50.0, observer_steps=steps)
+        r = nb.simulate(plant, c, ref, duration=0.3, integrator="rk4", dt=dt, record_every=int(round(1e-3 / dt)))
+        assert r.status == "completed"
+        errs[(steps, dt)] = float(np.abs(r.q - fine.q).max())
+    assert errs[("exact", 2.5e-4)] < 1e-7 and errs[("exact", 2.5e-4)] < 1.2 * errs[("explicit", 2.5e-4)]
+    assert errs[("exact", 5e-4)] < 1e-6
+    with pytest.raises(nb.ConfigurationError, match="too long for the observer"):
+        nb.simulate(plant, nb.OutputFeedback(observer_steps="explicit"), ref, duration=0.1, integrator="rk4", dt=5e-4)

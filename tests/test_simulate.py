@@ -171,8 +171,10 @@ def test_bad_simulation_settings(plant: nb.Plant, kw: dict, msg: str) -> None:
 
 
 def test_observer_step_too_long(plant: nb.Plant) -> None:
+    """The explicit observer's RK4 limit is refused; the exact one has none to refuse."""
     with pytest.raises(nb.ConfigurationError, match="too long for the observer"):
-        nb.simulate(plant, nb.OutputFeedback(), duration=0.1, integrator="rk4", dt=1e-3)
+        nb.simulate(plant, nb.OutputFeedback(observer_steps="explicit"), duration=0.1, integrator="rk4", dt=1e-3)
+    assert nb.OutputFeedback().fastest_mode() == (0.0, "")
 
 
 def test_load_errors(tmp_path: Path) -> None:
@@ -333,11 +335,13 @@ def test_adaptive_settings_are_checked(plant: nb.Plant) -> None:
 def test_max_step_follows_noise_reference_and_observer(plant: nb.Plant) -> None:
     from nlinkbln.simulate import max_step
 
-    of = nb.OutputFeedback()
+    of = nb.OutputFeedback(observer_steps="explicit")
     # the record interval does not limit the step (dense output): a tenth of the reference's period
     assert max_step(plant, nb.StateFeedback(), nb.Sinusoid.paper(), 1e-3) == pytest.approx(0.1 * 2 * np.pi / 0.5)
     h = max_step(plant, of, nb.Sinusoid.paper(), 1e-3)
     assert h == pytest.approx(0.9 * 3.3 / np.abs(of.observer.poles()).max()) and h < 4e-4
+    # the exact observer (the default) does not limit it
+    assert max_step(plant, nb.OutputFeedback(), nb.Sinusoid.paper(), 1e-3) == pytest.approx(0.1 * 2 * np.pi / 0.5)
     noisy = nb.Plant(plant.robot, disturbance=nb.Disturbance(noise_std=0.1, noise_dt=2e-4))
     assert max_step(noisy, nb.StateFeedback(), nb.Sinusoid.paper(), 1e-3) == 2e-4
     assert max_step(plant, nb.StateFeedback(), nb.Sinusoid(frequency=1000.0), 1e-3) == pytest.approx(

@@ -203,6 +203,12 @@ class Controller:
             for name, part, sl in self._parts(n)
         ]
 
+    def exact_block(self, n: int) -> slice | None:
+        """The slice of z the stage kernel computes exactly rather than by the integrator's
+        combination (the output-feedback observer): the adaptive integrator leaves it out of its
+        error estimate. Default: none."""
+        return None
+
     def exact_maps(self, name: str, n: int, dt: float) -> Any:
         """The exact maps over dt of a part advanced as ``"observer"`` or ``"filter"`` (see :class:`StatePart`)."""
         raise NotImplementedError(f"{type(self).__name__} declares part {name!r} exact but gives no exact_maps")

@@ -13,13 +13,23 @@ from numba import njit
 from numba.experimental import structref
 
 from .._checks import as_tuple, per_joint, positive_scalar
-from .._integrate import begin_stage, stage_c
+from .._integrate import RK4_FINISH, begin_stage, stage_c
 from .._records import FLOAT, FP, INT, Record, RecordProxy, address, c_array, keep, shift
 from .._serial import register
 from ..barriers import LogBarrier
 from ..barriers.base import BARRIER_T
 from ..exceptions import ConfigurationError
-from ..observer import OBSERVER_T, HighGainObserver, derivative, estimate
+from ..observer import (
+    AUG,
+    MAP_SLOTS,
+    OBSERVER_T,
+    HighGainObserver,
+    augmented_matrix,
+    derivative,
+    estimate,
+    exact_pi,
+    hermite_maps,
+)
 from ..plant import plant_input
 from ..rbf import NETWORK_T, RBFNetwork, empty_network_record, network
 from .base import Controller, Part, register_controller
@@ -61,14 +71,23 @@ RBF_LAW_T = RBFLawType(
         ("F", FP),  # scratch: the basis's per-input factors
         ("nn", FP),  # scratch: W^T S (n,)
         ("nn_tau", FP),  # scratch: W_tau^T S (n,)
+        ("exact", INT),  # 1: the observer's pi computed exactly at each stage (observer_steps = "exact")
+        ("start", FP),  # (q, q', pi) at the step's start (2 n + n r), for the RK4 finish
+        ("aug", FP),  # the augmented matrix M (r + 4)^2 of the exact maps
+        ("maps", FP),  # MAP_SLOTS slots of (Phi, J), r r + 4 r each
+        ("maps_tau", FP),  # the tau each slot holds (NaN: none yet)
+        ("mscratch", FP),  # 3 (r + 4)^2 for the exponential
+        ("pi_tmp", FP),  # n r
     ]
 )
 
 
 @njit(cache=True)
 def _new_rbf_law(k1, K2, e2_gain, barrier, net, net_tau, per_joint, output_feedback, observer, obs_at, filtered,
-                 filt_at, inv_tf, X, S, F, nn, nn_tau):  # fmt: skip
+                 filt_at, inv_tf, X, S, F, nn, nn_tau, exact, start, aug, maps, maps_tau, mscratch, pi_tmp):  # fmt: skip
     r = structref.new(RBF_LAW_T)
+    r.exact, r.start, r.aug, r.maps = exact, address(start), address(aug), address(maps)
+    r.maps_tau, r.mscratch, r.pi_tmp = address(maps_tau), address(mscratch), address(pi_tmp)
     r.k1, r.K2, r.e2_gain, r.barrier, r.net, r.net_tau = (
         address(k1),
         address(K2),
@@ -102,6 +121,55 @@ def limit_command(plant, law, tau, z, zd, n):
                 zd[o + k * n + i] = -g2[i] * s2[i] * z[o + k * n + i]
 
 
+@njit(cache=True, inline="always")
+def _maps_for(law, r, slot, tau):
+    """The exact maps for tau in ``slot`` (computed when the slot holds another tau; another
+    slot's with the same tau is copied)."""
+    size = r * r + AUG * r
+    mt = law.maps_tau
+    maps = shift(law.maps, slot * size)
+    if mt[slot] == tau:
+        return maps
+    for o in range(MAP_SLOTS):
+        if o != slot and mt[o] == tau:
+            src = shift(law.maps, o * size)
+            for k in range(size):
+                maps[k] = src[k]
+            mt[slot] = tau
+            return maps
+    m = r + AUG
+    sc = law.mscratch
+    hermite_maps(law.aug, r, tau, maps, sc, shift(sc, m * m), shift(sc, 2 * m * m))
+    mt[slot] = tau
+    return maps
+
+
+@njit(cache=True, inline="always")
+def exact_observer(s_in, s, h, work, law, n):
+    """pi at this stage, exactly (see :mod:`nlinkbln.observer`): after an RK4 finish, pi at the
+    step's end from the saved start; at stage 0 the start is saved; at stage s >= 1 pi at
+    t + c_s h from the step's start (y0) and the stage's q, q'. Written into the stage's state."""
+    r = law.observer.order
+    p0 = 2 * n + law.obs_at
+    nr = n * r
+    y0, ys, st, tmp = work.y0, work.ys, law.start, law.pi_tmp
+    if s_in == RK4_FINISH and h > 0.0:
+        maps = _maps_for(law, r, RK4_FINISH, h)
+        exact_pi(maps, r, n, shift(st, 2 * n), st, shift(st, n), y0, shift(y0, n), h, tmp)
+        for k in range(nr):
+            y0[p0 + k] = tmp[k]
+            ys[p0 + k] = tmp[k]
+    if s == 0:
+        for k in range(2 * n):
+            st[k] = y0[k]
+        for k in range(nr):
+            st[2 * n + k] = y0[p0 + k]
+    elif h > 0.0:
+        tau = stage_c(work, s) * h
+        maps = _maps_for(law, r, s, tau)
+        exact_pi(maps, r, n, shift(y0, p0), y0, shift(y0, n), ys, shift(ys, n), tau, shift(ys, p0))
+
+
 @njit(cache=True)
 def rbf_stage(s, t, h, sys, law, ddq_prev):
     """One stage of plant + state- or output-feedback RBF controller, eq. (28)-(30), (45)-(56).
@@ -111,8 +179,11 @@ def rbf_stage(s, t, h, sys, law, ddq_prev):
     Pinocchio's ABA supplies next) and work.u, the generalized force for ABA. Returns a flag.
     """
     work, plant = sys.work, sys.plant
+    s_in = s
     flag, s = begin_stage(s, h, work, plant, ddq_prev)
     n = work.n
+    if law.exact == 1:
+        exact_observer(s_in, s, h, work, law, n)
     q = work.ys
     dq, z = shift(q, n), shift(q, 2 * n)
     zd = shift(work.k, s * work.ny + 2 * n)
@@ -316,12 +387,26 @@ class StateFeedback(Controller):
         filtered = self._filter_size(n) > 0
         gains = (c_array(k1), c_array(K2), c_array(c))
         scratch = (np.zeros(4 * n), np.zeros(size_S), np.zeros(size_F), np.zeros(n), np.zeros(n))
+        exact = observer is not None and getattr(self, "observer_steps", "explicit") == "exact"
+        o = observer if observer is not None else HighGainObserver()
+        r, m = o.order, o.order + AUG
+        ex = (
+            np.zeros(2 * n + n * r), c_array(augmented_matrix(o).ravel()), np.zeros(MAP_SLOTS * (r * r + AUG * r)),
+            np.full(MAP_SLOTS, np.nan), np.zeros(3 * m * m), np.zeros(n * r),
+        )  # fmt: skip
         rec = _new_rbf_law(
             *gains, bar, recs[0], recs[1], 1 if self.inputs == "per-joint" else 0, 0 if observer is None else 1, obs,
             (N1 + N2) * n, 1 if filtered else 0, self.state_size(n) - n if filtered else 0, 1.0 / self.tau_filter_time,
-            *scratch,
+            *scratch, 1 if exact else 0, *ex,
         )  # fmt: skip
-        return keep(rec, gains, scratch, bar, recs, obs)
+        return keep(rec, gains, scratch, bar, recs, obs, ex)
+
+    def exact_block(self, n: int) -> slice | None:
+        """The slice of z its stages compute exactly (the observer with ``observer_steps = "exact"``),
+        which the integrators leave out of their combination's error estimate; None without one."""
+        if self.output_feedback and getattr(self, "observer_steps", "explicit") == "exact":
+            return self.state_parts(n)["pi"]
+        return None
 
 
 @register
@@ -335,10 +420,16 @@ class OutputFeedback(StateFeedback):
 
     Attributes:
         observer: The :class:`HighGainObserver` (paper: eps = 0.0005, lambda_1 = 4).
+        observer_steps: How the integrators advance the observer: ``"exact"`` (default): at every
+            stage, exactly for q interpolated by the cubic Hermite polynomial of the step (the
+            observer is linear in its own state), so its stiffness (poles near -1/eps) sets neither
+            the step nor the stability limit; ``"explicit"``: as one more part of the explicit
+            Runge-Kutta state (its fastest pole then bounds the step).
         (the rest as :class:`StateFeedback`)
     """
 
     observer: HighGainObserver = field(default_factory=HighGainObserver)
+    observer_steps: str = "exact"
 
     label: ClassVar[str] = "output-feedback"
     k2_margin: ClassVar[float] = 3.0  # condition (77)
@@ -360,6 +451,8 @@ class OutputFeedback(StateFeedback):
         return z
 
     def fastest_mode(self) -> tuple[float, str]:  # noqa: D102
+        if self.observer_steps == "exact":  # computed exactly at each stage: no stability limit
+            return 0.0, ""
         return float(np.max(np.abs(self.observer.poles()))), f"the observer (eps = {self.observer.eps:g})"
 
     def law(self, plant: Any) -> RBFLawRecord:  # noqa: D102
