@@ -174,14 +174,15 @@ class Experiment:
         from .design import generic_defaults, paper_controller_for
 
         if spec == "paper-2dof" and not locked_joints and not also_locked:
-            from .paper import INTEGRATOR
+            from .paper import DT, INTEGRATOR
 
             ctrl = paper_controller_for(controller)
             return cls(
                 robot=spec,
                 controller=ctrl,
                 integrator=INTEGRATOR,
-                notes="paper-2dof: the paper's Section IV settings, integrated as the reproduction is (RK4, dt = 1e-4)",
+                dt=DT,
+                notes=f"paper-2dof: the paper's Section IV settings, integrated as the reproduction is (RK4, dt = {DT:g})",
             )
         robot = load_robot(spec, locked_joints=locked_joints, also_locked=also_locked, unlocked=unlocked)
         return generic_defaults(robot, controller=controller)

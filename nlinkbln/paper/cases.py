@@ -31,8 +31,10 @@ KINDS = ("model-based", "state-feedback", "output-feedback")
 DURATION = 20.0
 #: The reproduction integrates with fixed-step RK4 at DT: converged (a run at DT / 10 moves
 #: every case's max |e1| by less than 1 % of b; see REPORT.md) and the reference of the claims.
+#: 2.5e-4 s since the output-feedback observer is computed exactly at each stage (its poles near
+#: -7500 1/s held explicit RK4 below 3.7e-4 s, and inaccurate above 1e-4 s); it was 1e-4 s before.
 INTEGRATOR = "rk4"
-DT = 1e-4
+DT = 2.5e-4
 _SHORT = {"model-based": "mb", "state-feedback": "sf", "output-feedback": "of"}
 
 #: The open choices this reproduction makes where the paper is ambiguous (READING.md).
@@ -73,15 +75,15 @@ CHOICES = [
     (
         "Run",
         "q(0) = q'(0) = 0, q_d = 0.1 sin(0.5 t) on both joints, f_dis = 1.5 (1 - exp(-0.28 t)) sin(0.5 pi t) "
-        "without noise, b = 0.005, fixed-step RK4 with dt = 1e-4 s, recorded every 1 ms.",
+        "without noise, b = 0.005, fixed-step RK4 with dt = 2.5e-4 s (the output-feedback observer computed "
+        "exactly at each stage), recorded every 1 ms.",
     ),
     (
         "Convergence",
-        "RK4 at dt = 1e-4 s is converged: all 15 runs repeated at dt = 1e-5 s keep their statuses and claims, "
-        "and every max |e1| moves by at most 0.28 % of b (of-c-g5-nodis; 0.07 % for of-c-g5, 0.06 % for "
-        "sf-c-g5, 0 for model-based). The adaptive Dormand-Prince integrator at its defaults (rtol 1e-6) "
-        "agrees as closely (at most 0.28 % of b, every claim holding); RK4 stays the reference so that "
-        "the numbers are those of the earlier releases.",
+        "RK4 at dt = 2.5e-4 s is converged: all 15 runs repeated at dt = 2.5e-5 s keep their statuses and "
+        "claims, and every constrained max |e1| moves by at most 0.38 % of b (of-c-g5); against the earlier "
+        "releases' RK4 at 1e-4 s (with the observer in the RK4 stages) by at most 0.37 % of b. A step of "
+        "5e-4 s is not converged (state feedback moves by 3 % of b). RK4 stays the reference.",
     ),
 ]
 
