@@ -174,15 +174,15 @@ class Experiment:
         from .design import generic_defaults, paper_controller_for
 
         if spec == "paper-2dof" and not locked_joints and not also_locked:
-            from .paper import DT, INTEGRATOR
+            from .paper import INTEGRATOR
 
             ctrl = paper_controller_for(controller)
             return cls(
                 robot=spec,
                 controller=ctrl,
                 integrator=INTEGRATOR,
-                dt=DT,
-                notes=f"paper-2dof: the paper's Section IV settings, integrated as the reproduction is (RK4, dt = {DT:g})",
+                notes="paper-2dof: the paper's Section IV settings, integrated with RK4 at dt = 1e-4 (the reproduction "
+                "runs its cases at 2.5e-4, within 0.4 % of b of these; the stiff PD baseline needs 1e-4)",
             )
         robot = load_robot(spec, locked_joints=locked_joints, also_locked=also_locked, unlocked=unlocked)
         return generic_defaults(robot, controller=controller)

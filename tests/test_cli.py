@@ -33,7 +33,7 @@ def test_simulate_writes_result_summary_and_plots(tmp_path: Path, capsys: pytest
     s = json.loads((tmp_path / "summary.json").read_text())
     for key in ("status", "max_abs_e1", "rms_e1", "max_abs_tau", "bound", "duration", "dt", "wall_seconds"):
         assert key in s
-    assert s["bound"] == [0.005, 0.005] and s["duration"] == 0.2 and s["dt"] == nb.paper.DT
+    assert s["bound"] == [0.005, 0.005] and s["duration"] == 0.2 and s["dt"] == 1e-4
     assert s["max_abs_e1"] == pytest.approx(r.max_abs_e1().tolist())
     for name in ("tracking", "error", "torque", "weights"):
         assert (tmp_path / f"{name}.png").stat().st_size > 1000
@@ -350,7 +350,7 @@ def test_summary_records_gains_bound_integrator(tmp_path: Path, capsys: pytest.C
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["controller"] == "StateFeedback" and s["label"] == "state-feedback"
     assert s["k1"] == [6.0, 6.0] and s["K2"] == [7.0, 8.0] and s["bound"] == [0.004, 0.006]
-    assert s["integrator"] in ("rk4", "adaptive") and s["dt"] == nb.paper.DT
+    assert s["integrator"] in ("rk4", "adaptive") and s["dt"] == 1e-4
 
 
 def test_early_end_exits_3_with_the_status(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -243,3 +243,14 @@ def test_velocity_limits_keep_q_dot_below_the_urdf_and_refuse_a_fast_reference()
         nb.simulate(plant, nb.ModelBased(velocity_limits=True).unconstrained(), half, duration=0.1)
     with pytest.raises(nb.ConfigurationError, match="implemented for model-based only"):
         nb.Experiment.for_robot("paper-2dof", controller="state-feedback").with_velocity_limits()
+
+
+def test_an_empty_urdf_range_is_no_limit() -> None:
+    """example-robot-data's double pendulums write lower = upper = 0 (a placeholder): those joints
+    keep the symmetric bound b instead of refusing the barrier."""
+    robot = nb.load_robot("double_pendulum")
+    assert np.all(robot.lower_limits >= robot.upper_limits)
+    bar = JointLimitBarrier.from_robot(robot, b=0.05)
+    assert np.all(np.isinf(bar.limits(robot.n)[0])) and np.all(np.isinf(bar.limits(robot.n)[1]))
+    ka, kb = bar.bounds(np.zeros((3, robot.n)))
+    np.testing.assert_array_equal(ka, 0.05) and np.testing.assert_array_equal(kb, 0.05)

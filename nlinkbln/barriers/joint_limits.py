@@ -153,9 +153,13 @@ class JointLimitBarrier(Barrier):
 
     @classmethod
     def from_robot(cls, robot: Any, b: Any = 0.005, weight: Any = 1.0, *, intersect: bool = False) -> JointLimitBarrier:
-        """The robot's URDF ranges (continuous joints: +-inf, so they keep b)."""
-        return cls(lower=tuple(robot.lower_limits.tolist()), upper=tuple(robot.upper_limits.tolist()),
-                   b=b, weight=weight, intersect=intersect)  # fmt: skip
+        """The robot's URDF ranges. Continuous joints, and joints whose URDF range is empty
+        (lower >= upper: a placeholder, as example-robot-data's double pendulums have) get +-inf,
+        so they keep the symmetric bound b."""
+        lo, hi = np.asarray(robot.lower_limits, dtype=float), np.asarray(robot.upper_limits, dtype=float)
+        empty = ~(lo < hi)
+        lo, hi = np.where(empty, -np.inf, lo), np.where(empty, np.inf, hi)
+        return cls(lower=tuple(lo.tolist()), upper=tuple(hi.tolist()), b=b, weight=weight, intersect=intersect)
 
     @classmethod
     def from_log_weight(cls, b: Any, weight: Any) -> JointLimitBarrier:  # noqa: D102
