@@ -150,12 +150,13 @@ def _screenshot(html: Path, png: Path, *, attempts: int = 3, timeout: float = 60
     """A headless Chromium screenshot of ``html``.
 
     Chromium has been seen to hang once in a while on a fresh machine (once in about 30 runs
-    here), so each attempt runs in its own process group, is killed after ``timeout`` s, and
+    here), so each attempt runs in its own process group, is killed after ``timeout`` s (the
+    k-th attempt after k times that: a first start that builds caches may need longer), and
     is retried.
     """
     from PIL import Image
 
-    for _ in range(attempts):
+    for k in range(attempts):
         profile = tempfile.mkdtemp()
         png.unlink(missing_ok=True)
         cmd = [
@@ -180,7 +181,7 @@ def _screenshot(html: Path, png: Path, *, attempts: int = 3, timeout: float = 60
         ]
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
-            proc.wait(timeout=timeout)
+            proc.wait(timeout=timeout * (k + 1))
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
@@ -188,7 +189,7 @@ def _screenshot(html: Path, png: Path, *, attempts: int = 3, timeout: float = 60
             shutil.rmtree(profile, ignore_errors=True)
         if png.is_file() and png.stat().st_size > 0:
             return np.asarray(Image.open(io.BytesIO(png.read_bytes())).convert("RGB"), dtype=float)
-    pytest.fail(f"chromium gave no screenshot of {html.name} in {attempts} attempts of {timeout:g} s")
+    pytest.fail(f"chromium gave no screenshot of {html.name} in {attempts} attempts (of {timeout:g} s, 2x, 3x ...)")
 
 
 def _changed_pixels(html: Path, tmp_path: Path) -> np.ndarray:
