@@ -21,7 +21,7 @@ from ._system import System
 from .controllers.base import Controller
 from .exceptions import ConfigurationError
 from .plant import Plant
-from .result import SimulationResult
+from .result import SimulationResult, bound_ratio
 from .trajectory import REF_EXTERNAL, Reference
 
 __all__ = ["Loop", "Recorder", "bind_law", "entry_point"]
@@ -29,13 +29,6 @@ __all__ = ["Loop", "Recorder", "bind_law", "entry_point"]
 DIVERGENCE_Q = K.DIVERGENCE_Q
 _E1 = K.OUTPUTS.index("e1")
 _KA, _KB = K.OUTPUTS.index("ka"), K.OUTPUTS.index("kb")
-
-
-def bound_ratio(e1: np.ndarray, ka: np.ndarray, kb: np.ndarray) -> np.ndarray:
-    """e1 over the bound of the side it is on: e1 / k_b for e1 > 0, -e1 / k_a otherwise (|e1|/b for
-    a symmetric barrier); >= 1 is outside."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(e1 > 0, e1 / kb, -e1 / ka)
 
 
 class Recorder:

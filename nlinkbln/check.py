@@ -154,11 +154,10 @@ def check_one(
 
 def _limit_margin(r: Any) -> float | None:
     """min over time and the limited joints of the distance of q to its range's limits (None: no limit)."""
-    bar = r.config.get("controller", {}).get("barrier", {})
-    lo = np.array([-np.inf if v is None else v for v in bar.get("lower", [])], dtype=float)
-    hi = np.array([np.inf if v is None else v for v in bar.get("upper", [])], dtype=float)
-    if lo.size != r.n or not r.t.size:
+    limits = r.joint_limits()
+    if limits is None or not r.t.size:
         return None
+    lo, hi = limits
     gap = np.minimum(r.q - lo, hi - r.q)
     gap = gap[:, np.isfinite(gap).all(axis=0)]
     return float(gap.min()) if gap.size else None

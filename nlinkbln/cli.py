@@ -563,7 +563,7 @@ def _save_plots(result: Any, out: Path) -> None:
         if name == "weights" and not result.weight_names:
             continue
         save_figure(fn([result], label, title=f"{label[0]}: {name}"), out / f"{name}.png", dpi=150)
-    if result.ka is not None and result.config.get("controller", {}).get("barrier", {}).get("lower") is not None:
+    if result.ka is not None and result.joint_limits() is not None:
         save_figure(plots.plot_joint_limit(result), out / "limits.png", dpi=150)
 
 

@@ -280,13 +280,10 @@ def closest_to_limit(r: SimulationResult) -> tuple[int, float]:
 
 
 def _limits(r: SimulationResult) -> tuple[np.ndarray, np.ndarray]:
-    bar = r.config.get("controller", {}).get("barrier", {})
-    lo, hi = bar.get("lower"), bar.get("upper")
-    if lo is None or hi is None:
+    limits = r.joint_limits()
+    if limits is None:
         raise ValueError("the result has no joint limits (it was not run with --bound joint-limits)")
-    return np.array([-np.inf if v is None else v for v in lo], dtype=float), np.array(
-        [np.inf if v is None else v for v in hi], dtype=float
-    )
+    return limits
 
 
 @_styled

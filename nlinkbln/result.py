@@ -18,7 +18,7 @@ import numpy as np
 from ._io import write_atomic
 from .exceptions import ResultFileError
 
-__all__ = ["EARLY_END", "STATUSES", "SimulationResult", "package_versions", "source_hash"]
+__all__ = ["EARLY_END", "STATUSES", "SimulationResult", "bound_ratio", "package_versions", "source_hash"]
 
 #: How a run can end: ``completed``; early (exit code 3 on the command line) with
 #: ``constraint_violated`` (an accepted state has |e1_i| >= b_i), ``diverged`` (non-finite or
@@ -80,6 +80,13 @@ def _savez_fast(fh: Any, arrays: dict[str, np.ndarray]) -> None:
         for name, a in arrays.items():
             with zf.open(name + ".npy", "w", force_zip64=True) as f:
                 npformat.write_array(f, np.asanyarray(a), allow_pickle=False)
+
+
+def bound_ratio(e1: np.ndarray, ka: np.ndarray, kb: np.ndarray) -> np.ndarray:
+    """e1 over the bound of the side it is on: e1 / k_b for e1 > 0, -e1 / k_a otherwise (|e1|/b for
+    a symmetric barrier); >= 1 is outside."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(e1 > 0, e1 / kb, -e1 / ka)
 
 
 @dataclass(eq=False)
@@ -162,11 +169,19 @@ class SimulationResult:
         b = np.broadcast_to(self.bound, self.e1.shape)
         return b, b
 
+    def joint_limits(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(lower, upper) (n,) of a run with the joint-limit barrier (+-inf where a joint has none),
+        from its configuration; None for any other run."""
+        bar = self.config.get("controller", {}).get("barrier", {})
+        lo, hi = bar.get("lower"), bar.get("upper")
+        if lo is None or hi is None or len(lo) != self.n:
+            return None
+        as_array = lambda v, inf: np.array([inf if x is None else x for x in v], dtype=float)  # noqa: E731
+        return as_array(lo, -np.inf), as_array(hi, np.inf)
+
     def bound_ratio(self) -> np.ndarray:
         """e1 over the bound of its side at every sample (m, n): |e1|/b, or e1/k_b and -e1/k_a; >= 1 is outside."""
-        ka, kb = self.bounds()
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(self.e1 > 0, self.e1 / kb, -self.e1 / ka)
+        return bound_ratio(self.e1, *self.bounds())
 
     def violated(self) -> bool:
         """True when e1 reached its bound (|e1_i| >= b_i, or -k_a, k_b) at any sample or the run stopped on it."""

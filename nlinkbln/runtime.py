@@ -26,7 +26,7 @@ from numba.experimental import structref
 
 from . import _integrate as K
 from ._checks import per_joint, positive_scalar
-from ._loop import bind_law, bound_ratio
+from ._loop import bind_law
 from ._loop import entry_point as _entry_point
 from ._records import FLOAT, FP, INT, IP, Record, RecordProxy, address, keep, shift
 from ._system import build_system
@@ -34,6 +34,7 @@ from .controllers.base import Controller
 from .exceptions import BoundExceeded, ConfigurationError, MeasurementError
 from .observer import OBSERVER_T, HighGainObserver, estimate
 from .plant import Plant
+from .result import bound_ratio
 from .trajectory import REF_EXTERNAL, Reference, Sinusoid
 
 __all__ = ["HeldTorquePlant", "Runtime", "run_loop"]

@@ -136,13 +136,7 @@ def _check_initial_speed(robot: Any, controller: Any, reference: Reference, q0: 
     qd, dqd, ddqd = (v[0] for v in reference.sample(np.zeros(1), n))
     k1 = per_joint("k1", controller.k1, n, positive=True)
     bar = controller.barrier
-    kbar = np.zeros(n)
-    if getattr(bar, "time_varying", False):
-        ka, kb = bar.bounds(qd)
-        lo, hi = bar.limits(n)
-        ra = np.where(np.isfinite(lo), dqd / ka, 0.0)
-        rb = np.where(np.isfinite(hi), -dqd / kb, 0.0)
-        kbar = np.sqrt(ra**2 + rb**2 + bar.beta)
+    kbar = bar.along(qd, dqd, ddqd)[2] if getattr(bar, "time_varying", False) else np.zeros(n)
     e2 = dq0 - (-(k1 + kbar) * (q0 - qd) + dqd)
     kc = per_joint("velocity_bound", controller.velocity_bound, n, positive=True)
     bad = np.flatnonzero(np.abs(e2) >= kc)
@@ -156,6 +150,12 @@ def _check_initial_speed(robot: Any, controller: Any, reference: Reference, q0: 
 
 #: The reference is checked against the joint ranges at this interval (or finer, on short runs) [s].
 LIMIT_CHECK_DT = 1e-3
+
+
+def limit_check_times(duration: float) -> np.ndarray:
+    """The times a reference is checked at against limits (ranges, velocity margins): every
+    :data:`LIMIT_CHECK_DT` over [0, duration], at least 2001 and at most 200 000 of them."""
+    return np.linspace(0.0, duration, int(min(200_000, max(2001, np.ceil(duration / LIMIT_CHECK_DT) + 1))))
 
 
 def _check_inside_limits(robot: Any, barrier: Any, reference: Reference, q0: np.ndarray, duration: float) -> None:
@@ -172,8 +172,7 @@ def _check_inside_limits(robot: Any, barrier: Any, reference: Reference, q0: np.
             f"q0 = {q0[i]:.6g} on joint {names[i]!r} is not inside its range ({lo[i]:.6g}, {hi[i]:.6g}); "
             "the joint-limit barrier needs every joint to start strictly inside"
         )
-    m = int(min(200_000, max(2001, np.ceil(duration / LIMIT_CHECK_DT) + 1)))
-    ts = np.linspace(0.0, duration, m)
+    ts = limit_check_times(duration)
     qd = reference.sample(ts, n)[0]
     ka, kb = barrier.bounds(qd)
     out = (ka <= 0) | (kb <= 0)

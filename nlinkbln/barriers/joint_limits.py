@@ -38,6 +38,7 @@ import numpy as np
 from numba import njit
 
 from .._checks import as_tuple
+from .._records import c_array
 from .._serial import register
 from ..exceptions import ConfigurationError
 from .base import Barrier, register_barrier
@@ -102,6 +103,19 @@ def value(e1, ka, kb, kappa):
     if den <= 0.0 or k <= 0.0:
         return math.inf
     return 0.5 * kappa * math.log(k * k / den)
+
+
+@njit(cache=True)
+def _along(lo, hi, b, intersect, beta, qd, dqd, ddqd, ka, kb, kbar):
+    """k_a, k_b and kbar at every sample (m, n) of the reference, as the stages compute them
+    (kbar = 0 where the reference touches a limit)."""
+    m, n = qd.shape
+    for t in range(m):
+        for i in range(n):
+            a, da, dda = side(qd[t, i], dqd[t, i], ddqd[t, i], lo[i], 1.0, b[i], intersect)
+            c, dc, ddc = side(qd[t, i], dqd[t, i], ddqd[t, i], hi[i], -1.0, b[i], intersect)
+            ka[t, i], kb[t, i] = a, c
+            kbar[t, i] = gain(a, da, dda, c, dc, ddc, beta)[0] if a > TOUCH and c > TOUCH else 0.0
 
 
 @register
@@ -198,19 +212,28 @@ class JointLimitBarrier(Barrier):
             raise ConfigurationError(f"JointLimitBarrier has {lo.size} limits but the robot has {n} joints")
         return lo, hi
 
+    def along(self, qd: Any, dqd: Any = None, ddqd: Any = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(k_a, k_b, kbar) for reference samples of shape (n,) or (m, n), computed by the stages'
+        own kernels (q_d' and q_d'' default to 0: they set kbar, and with ``intersect`` only kbar)."""
+        q = np.asarray(qd, dtype=float)
+        shape = q.shape
+        q2 = np.ascontiguousarray(np.atleast_2d(q))
+        n = q2.shape[1]
+        d1, d2 = (
+            np.ascontiguousarray(
+                np.broadcast_to(np.zeros(1) if v is None else np.asarray(v, dtype=float), shape).reshape(q2.shape)
+            )
+            for v in (dqd, ddqd)
+        )
+        lo, hi = self.limits(n)
+        ka, kb, kbar = np.empty_like(q2), np.empty_like(q2), np.empty_like(q2)
+        _along(c_array(lo), c_array(hi), c_array(self.bound(n)), 1 if self.intersect else 0, float(self.beta),
+               q2, d1, d2, ka, kb, kbar)  # fmt: skip
+        return ka.reshape(shape), kb.reshape(shape), kbar.reshape(shape)
+
     def bounds(self, qd: Any, dqd: Any = None, ddqd: Any = None) -> tuple[np.ndarray, np.ndarray]:
-        """(k_a, k_b) for reference samples q_d of shape (n,) or (m, n) (the derivatives only
-        matter with ``intersect``, where they do not change k: pass them or not)."""
-        qd = np.asarray(qd, dtype=float)
-        lo, hi = self.limits(qd.shape[-1])
-        b = self.bound(qd.shape[-1])
-        ka = np.where(np.isfinite(lo), qd - lo, b)
-        kb = np.where(np.isfinite(hi), hi - qd, b)
-        if self.intersect:
-            P = SMOOTH_P
-            sm = lambda k: np.where(k > TOUCH, (np.maximum(k, TOUCH) ** -P + b**-P) ** (-1 / P), k)  # noqa: E731
-            ka = np.where(np.isfinite(lo), sm(ka), ka)
-            kb = np.where(np.isfinite(hi), sm(kb), kb)
+        """(k_a, k_b) for reference samples q_d of shape (n,) or (m, n) (see :meth:`along`)."""
+        ka, kb, _ = self.along(qd, dqd, ddqd)
         return ka, kb
 
     def _extra(self, n: int) -> tuple[np.ndarray, np.ndarray, float, int]:

@@ -31,7 +31,6 @@ process (about a second).
 
 from __future__ import annotations
 
-import inspect
 import math
 from collections import namedtuple
 from typing import Any, ClassVar
@@ -215,7 +214,7 @@ class Law(Controller):
         if self.terms not in TERMS:
             raise ConfigurationError(f"{owner}.terms must be one of {', '.join(TERMS)}, got {self.terms!r}")
         fn = class_function(type(self))
-        if fn is None or not (inspect.isfunction(fn) or callable(fn)):
+        if not callable(fn):
             raise ConfigurationError(f"{owner}.compute must be the law's function f(x, p, z, tau, dz), got {fn!r}")
         if not hasattr(self, "barrier"):
             raise ConfigurationError(f"{owner} needs a field barrier (nb.LogBarrier(), nb.Quadratic(), ...)")

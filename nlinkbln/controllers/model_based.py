@@ -236,18 +236,13 @@ def velocity_margin(robot: Any, controller: Any, reference: Any, duration: float
         )
     vmax = np.array([j.velocity_limit for j in robot.joints], dtype=float)
     vmax = np.where(np.isfinite(vmax) & (vmax > 0), vmax, np.inf)
-    m = int(min(200_000, max(2001, np.ceil(duration / 1e-3) + 1)))
-    ts = np.linspace(0.0, duration, m)
+    from ..simulate import limit_check_times
+
+    ts = limit_check_times(duration)
     qd, dqd, ddqd = reference.sample(ts, n)
     k1 = per_joint("k1", controller.k1, n, positive=True)
     if getattr(bar, "time_varying", False):
-        ka, kb = bar.bounds(qd)
-        lo, hi = bar.limits(n)
-        fin_a, fin_b = np.isfinite(lo), np.isfinite(hi)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ra = np.where(fin_a, dqd / ka, 0.0)
-            rb = np.where(fin_b, -dqd / kb, 0.0)
-        kbar = np.sqrt(ra**2 + rb**2 + bar.beta)
+        ka, kb, kbar = bar.along(qd, dqd, ddqd)
         c = np.maximum(ka, kb)
     else:
         kbar, c = np.zeros_like(qd), np.broadcast_to(bar.bound(n), qd.shape)
