@@ -24,7 +24,7 @@ from .plant import Plant
 from .result import SimulationResult, bound_ratio
 from .trajectory import REF_EXTERNAL, Reference
 
-__all__ = ["Loop", "Recorder", "bind_law", "entry_point"]
+__all__ = ["Loop", "Recorder", "bind_law", "bind_native", "entry_point"]
 
 DIVERGENCE_Q = K.DIVERGENCE_Q
 _E1 = K.OUTPUTS.index("e1")
@@ -43,6 +43,11 @@ class Recorder:
         self.blocks = controller.weight_blocks(n)
         self.time_varying = bool(getattr(controller.barrier, "time_varying", False))
         self.wn = np.zeros((m, len(self.blocks)))
+        from ._native_stage import block_norms
+
+        self._norms = block_norms
+        #: the blocks' (start, stop) in z, for the compiled norms
+        self.block_bounds = np.array([[sl.start, sl.stop] for _, sl in self.blocks], dtype=np.int64).reshape(-1, 2)
 
     def add_final(self, t: float, work: K.Workspace) -> None:
         """Record the state a run ends on, unless its time is recorded already (t stays increasing)."""
@@ -57,9 +62,7 @@ class Recorder:
         self.t[k] = t
         self.y[k] = y0[: 2 * n]
         self.out[k] = work.rec
-        z = y0[2 * n :]
-        for b, (_, sl) in enumerate(self.blocks):
-            self.wn[k, b] = np.linalg.norm(z[sl])
+        self._norms(y0, 2 * n, self.block_bounds, self.wn[k])
         self.k += 1
 
     def result(self, **kw: Any) -> SimulationResult:
@@ -167,6 +170,41 @@ def bind_law(controller: Controller, robot: Any, system: System, dt: float) -> t
     return law_model, first
 
 
+def bind_native(
+    controller: Controller, robot: Any, truth: Any, system: System, dt: float
+) -> tuple[Any, np.ndarray] | None:
+    """``(stage, out)``: ``stage(s, t, h, ddq) -> flag`` runs stage s in one compiled call through
+    the compiled Pinocchio shim (:func:`nlinkbln._native_stage.native_stage`: the law, its terms
+    of the nominal ``robot``, the ``truth``'s ABA) and leaves q'' in ``out``; None when the shim is
+    not available (see :mod:`nlinkbln._native`), the controller's kernels are not the package's or
+    a model has mimic joints (their ABA and Coriolis matrix are the package's, in Python)."""
+    from . import _native
+    from ._native_stage import TERMS, native_kernels, native_stage
+
+    if _native.mode() == "0" or not native_kernels(controller.kernels) or robot.mimic_joints or truth.mimic_joints:
+        return None
+    lib = _native.library()
+    if lib is None:
+        return None
+    plant, nominal = _native.handle(truth.model), _native.handle(robot.model)
+    if plant is None or nominal is None:
+        return None
+    work, sysrec, law = system.work, system.record, system.law
+    n = robot.n
+    R, C, out = np.zeros(n), np.zeros((n, n)), np.zeros(n)
+    qp, dqs, acc, u = work.qp, work.ys[n : 2 * n], work.acc, work.u
+    terms, fns = TERMS[controller.terms], lib.addresses
+    call = entry_point(
+        native_stage, (0, 0.0, dt, sysrec, law, out, terms, fns, plant, nominal, qp, dqs, acc, u, R, C, out)
+    )
+
+    def stage(s: int, t: float, h: float, ddq: np.ndarray) -> int:
+        return call(s, t, h, sysrec, law, ddq, terms, fns, plant, nominal, qp, dqs, acc, u, R, C, out)
+
+    stage.args = (sysrec, law, terms, fns, plant, nominal, qp, dqs, acc, u, R, C)  # type: ignore[attr-defined]
+    return stage, out
+
+
 class Loop:
     """The integration loops, written once for every controller.
 
@@ -216,14 +254,33 @@ class Loop:
         FINISH = K.RK4_FINISH
 
         first, alone = self.first, controller.terms == "none"
+        native = bind_native(controller, robot, truth, system, dt)
+        self.native = native is not None
 
-        def stage(s: int, t: float, h: float, ddq: np.ndarray) -> tuple[int, np.ndarray]:
-            """Stage s of the step [t, t + h]: the law (kernels and terms), ABA; (flag, q'')."""
-            if external:
-                refbuf[:] = np.array(reference(t + K.stage_c(work.record, 0 if s == FINISH else s) * h, n))
-            # a law without terms is its kernel: called directly on this hot path (one frame less)
-            flag = first(s, t, h, sysrec, law, ddq) if alone else law_call(s, t, h, ddq)
-            return flag, aba(pmodel, pdata, qp, dqs, u)
+        #: the compiled RK4 loop's arguments from the law on (None: the Python loop)
+        self.native_rk4: tuple[Any, ...] | None = None
+        if native is not None:
+            self.fast = False
+            native_call, ddq_out = native
+            if not external:  # a Python reference is sampled in Python at every stage
+                self.native_rk4 = (*native_call.args, ddq_out)
+
+            def stage(s: int, t: float, h: float, ddq: np.ndarray) -> tuple[int, np.ndarray]:
+                """Stage s of the step [t, t + h] in one compiled call; (flag, q'')."""
+                if external:
+                    refbuf[:] = np.array(reference(t + K.stage_c(work.record, 0 if s == FINISH else s) * h, n))
+                flag = native_call(s, t, h, ddq)
+                return flag, ddq_out.copy()
+
+        else:
+
+            def stage(s: int, t: float, h: float, ddq: np.ndarray) -> tuple[int, np.ndarray]:
+                """Stage s of the step [t, t + h]: the law (kernels and terms), ABA; (flag, q'')."""
+                if external:
+                    refbuf[:] = np.array(reference(t + K.stage_c(work.record, 0 if s == FINISH else s) * h, n))
+                # a law without terms is its kernel: called directly on this hot path (one frame less)
+                flag = first(s, t, h, sysrec, law, ddq) if alone else law_call(s, t, h, ddq)
+                return flag, aba(pmodel, pdata, qp, dqs, u)
 
         self.stage = stage
         self.aba = aba
@@ -283,6 +340,9 @@ class Loop:
         fatal = NONF | (OUT if self.controller.constrained else 0)
         failed_stage = 0
         try:
+            if self.native_rk4 is not None:
+                flag, failed_stage, t = self._run_rk4_native(nsteps, record_every, report, h_last, fatal, rec)
+                nsteps = -1  # done: the loop below does not run
             for j in range(nsteps + 1):
                 t = j * dt if j < nsteps else duration
                 if fast:  # the finish of step j - 1 (of length h), then stage 0 at t
@@ -355,6 +415,62 @@ class Loop:
             progress(min(t, duration), duration)
         return status, t, message
 
+    def _run_rk4_native(
+        self, nsteps: int, record_every: int, report: int, h_last: float, fatal: int, rec: Recorder
+    ) -> tuple[int, int, float]:
+        """:meth:`run_rk4`'s loop in compiled code (:func:`nlinkbln._native_stage.rk4_run`):
+        Python runs between progress reports only. Returns (flag, failed stage or 0, t)."""
+        from ._native_stage import IO_FAILED, IO_FLAG, IO_J, IO_K, IO_RECORDED, RK4_REPORT, RK4_STAGE_FAILED, rk4_run
+
+        assert self.native_rk4 is not None
+        ddq = self.native_rk4[-1]  # the compiled loop's q'' (in and out)
+        ddq[:] = 0.0
+        blocks = rec.block_bounds
+        rows = np.array([_E1, _KA, _KB], dtype=np.int64)
+        work = self.work
+        args = (*self.native_rk4, ddq.copy(), work.y0, work.rec, rec.t, rec.y, rec.out, rec.wn, blocks)
+        io = np.zeros(6, dtype=np.int64)
+        io[IO_K] = rec.k
+        dt, duration, progress = self.dt, self.duration, self.progress
+        stop = 1 if self.stop_unconstrained else 0
+        every = report if progress is not None else 0
+        head = (io, nsteps, record_every, every, dt, h_last, duration, fatal, stop, rows)
+        run = entry_point(rk4_run, head + args)
+        while True:
+            code = run(io, nsteps, record_every, every, dt, h_last, duration, fatal, stop, rows, *args)
+            j = int(io[IO_J])
+            rec.k = int(io[IO_K])
+            t = j * dt if j < nsteps else duration
+            if code == RK4_REPORT:
+                progress(t, duration)  # type: ignore[misc]
+                continue
+            break
+        self.accepted = j
+        flag, failed = int(io[IO_FLAG]), 0
+        if code == RK4_STAGE_FAILED:
+            failed = int(io[IO_FAILED])
+            d = ddq.copy()  # the step's start: again to the failing stage, to read its e1
+            for st in range(1, failed + 1):
+                _, d = self.stage(st, t, h_last if j == nsteps - 1 else dt, d)
+            if not io[IO_RECORDED]:
+                rec.add(t, self.work)
+        return flag, failed, t
+
+    def _native_dp(self) -> Callable[[float, float, int, np.ndarray], int] | None:
+        """``steps(t, h, bad, ddq) -> code``: stages 1-6 of a Dormand-Prince step in one compiled
+        call (:func:`nlinkbln._native_stage.dp_stages`), or None (the Python stages)."""
+        if self.native_rk4 is None:
+            return None
+        from ._native_stage import dp_stages
+
+        args = self.native_rk4[:-1]
+        call = entry_point(dp_stages, (0.0, self.dt, 0, *args, self.native_rk4[-1]))
+
+        def steps(t: float, h: float, bad: int, ddq: np.ndarray) -> int:
+            return call(t, h, bad, *args, ddq)
+
+        return steps
+
     def _dense(self, h: float) -> tuple[np.ndarray, ...]:
         """Hairer's continuous extension of the step just taken (before it is accepted): the five
         coefficients with y(t + theta h) = r1 + theta (r2 + (1 - theta) (r3 + theta (r4 + (1 - theta) r5)))."""
@@ -399,6 +515,7 @@ class Loop:
         bad_flags = NONF | (OUT if self.controller.constrained else 0)
         noise = self.noise_dt
         error, accept = K.dp_error, K.dp_accept
+        steps = self._native_dp()
         t = 0.0
         h = min(self.dt, hmax)
         flag, ddq0 = stage(0, 0.0, h, np.zeros(self.n))
@@ -432,14 +549,20 @@ class Loop:
                 landing = t + h >= t_break - 1e-12 * max(1.0, t_break)
                 if landing:
                     h = t_break - t
-                ddq = ddq0
                 fail = 0
-                for s in range(1, 7):
-                    f, ddq = stage(s, t, h, ddq)
-                    if f & bad_flags:
-                        fail = s
-                        flag = f
-                        break
+                if steps is not None:  # the six stages in one compiled call
+                    ddq = ddq0.copy()
+                    code = steps(t, h, bad_flags, ddq)
+                    if code:
+                        fail, flag = code >> 4, code & 15
+                else:
+                    ddq = ddq0
+                    for s in range(1, 7):
+                        f, ddq = stage(s, t, h, ddq)
+                        if f & bad_flags:
+                            fail = s
+                            flag = f
+                            break
                 if fail:
                     at_floor = h <= hmin * 1.000001
                     if fail == 6 and at_floor and not (flag & NONF):

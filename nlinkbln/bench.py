@@ -5,8 +5,11 @@ Used by ``nlinkbln bench``. Timings are figures to read, never asserted by tests
 
 from __future__ import annotations
 
+import contextlib
+import os
 import statistics
 import time
+from collections.abc import Iterator
 from typing import Any
 
 __all__ = ["BENCH_CASES", "run_bench", "run_integrator_bench", "run_runtime_bench", "run_sweep_bench"]
@@ -18,6 +21,7 @@ BENCH_CASES: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("paper-2dof", (), "model-based"),
     ("paper-2dof", (), "state-feedback"),
     ("paper-2dof", (), "output-feedback"),
+    ("ur5", (), "model-based"),
     ("ur5", (), "state-feedback"),
     ("panda", PANDA_FINGERS, "state-feedback"),
 )
@@ -39,18 +43,24 @@ def run_bench(
     joints (``chains=True``).
 
     Returns:
-        One dict per case: ``robot``, ``controller``, ``n``, ``us_per_step`` (median),
-        ``us_per_step_min``, ``realtime_factor`` (simulated / wall seconds at the median),
-        ``us_per_aba`` (one Pinocchio ABA call of the same robot, median, in the same run) and
-        ``aba_calls`` (us_per_step / us_per_aba).
+        One dict per case: ``robot``, ``controller``, ``n``, ``path`` ("native" when the compiled
+        shim is there, else "python"), ``us_per_step`` (median, of that path), ``us_per_step_min``,
+        ``realtime_factor`` (simulated / wall seconds at the median), ``us_per_step_python`` (the
+        Python path, NLINKBLN_NATIVE=0, alternated with the native one in the same run),
+        ``us_per_aba`` (one ABA call of the same robot from Python, median, same run) and
+        ``aba_calls`` (Python path us_per_step / us_per_aba); with the shim also
+        ``us_per_step_native``, ``native_over_python``, ``us_per_aba_cpp`` (one ABA call timed
+        in C++) and ``aba_calls_cpp`` (native us_per_step / us_per_aba_cpp).
     """
     import tempfile
     from pathlib import Path
 
+    from . import _native
     from .chain import serial_chain_urdf
     from .experiment import Experiment
     from .simulate import RK4_STABILITY, simulate
 
+    native = _native.mode() != "0" and _native.library() is not None
     folder = Path(tempfile.mkdtemp(prefix="nlinkbln-bench-"))
     chain_cases = []
     for k in CHAIN_LENGTHS if chains else ():
@@ -64,36 +74,78 @@ def run_bench(
         plant, ctrl, ref = exp.build(robot)
         rate, _ = ctrl.fastest_mode()  # an observer too stiff for dt (the chains' output feedback): its limit
         h = min(dt, 0.9 * RK4_STABILITY / rate) if rate > 0 else dt
-        simulate(plant, ctrl, ref, duration=200 * h, integrator="rk4", dt=h)  # warm-up (compiled kernels load)
-        times = []
+        paths = ("python", "native") if native else ("python",)
+        times: dict[str, list[float]] = {p: [] for p in paths}
+        for path in paths:  # warm-up (compiled kernels load)
+            with _path(path):
+                simulate(plant, ctrl, ref, duration=200 * h, integrator="rk4", dt=h)
         for _ in range(repeats):
-            r = simulate(
-                plant,
-                ctrl,
-                ref,
-                duration=steps * h,
-                integrator="rk4",
-                dt=h,
-                record_every=max(1, int(round(1e-3 / h))),
-            )
-            times.append(1e6 * r.wall_seconds / max(r.steps, 1))
-        med = statistics.median(times)
+            for path in paths:  # alternated, so both see the same machine
+                with _path(path):
+                    r = simulate(
+                        plant,
+                        ctrl,
+                        ref,
+                        duration=steps * h,
+                        integrator="rk4",
+                        dt=h,
+                        record_every=max(1, int(round(1e-3 / h))),
+                    )
+                times[path].append(1e6 * r.wall_seconds / max(r.steps, 1))
+        med = {p: statistics.median(t) for p, t in times.items()}
+        best = med.get("native", med["python"])
         aba = _us_per_aba(plant.true_robot, repeats)
-        rows.append(
-            {
-                "robot": Path(spec).stem if spec.endswith(".urdf") else spec,
-                "controller": kind,
-                "n": robot.n,
-                "us_per_step": round(med, 3),
-                "us_per_step_min": round(min(times), 3),
-                "realtime_factor": round(h / (med * 1e-6), 2),
-                "dt": h,
-                "us_per_aba": round(aba, 3),
-                "aba_calls": round(med / aba, 2),
-                "status": r.status,
-            }
-        )
+        row = {
+            "robot": Path(spec).stem if spec.endswith(".urdf") else spec,
+            "controller": kind,
+            "n": robot.n,
+            "path": "native" if "native" in med else "python",
+            "us_per_step": round(best, 3),
+            "us_per_step_min": round(min(times["native" if "native" in med else "python"]), 3),
+            "realtime_factor": round(h / (best * 1e-6), 2),
+            "dt": h,
+            "us_per_step_python": round(med["python"], 3),
+            "us_per_aba": round(aba, 3),
+            "aba_calls": round(med["python"] / aba, 2),
+            "status": r.status,
+        }
+        if "native" in med:
+            cpp = _us_per_aba_cpp(plant.true_robot, repeats)
+            row.update(
+                us_per_step_native=round(med["native"], 3),
+                native_over_python=round(med["native"] / med["python"], 3),
+                us_per_aba_cpp=round(cpp, 3),
+                aba_calls_cpp=round(med["native"] / cpp, 2),
+            )
+        rows.append(row)
     return rows
+
+
+@contextlib.contextmanager
+def _path(path: str) -> Iterator[None]:
+    """Runs inside take the Python path (``path`` "python": NLINKBLN_NATIVE=0) or the shim's."""
+    old = os.environ.get("NLINKBLN_NATIVE")
+    os.environ["NLINKBLN_NATIVE"] = "0" if path == "python" else "auto"
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ["NLINKBLN_NATIVE"]
+        else:
+            os.environ["NLINKBLN_NATIVE"] = old
+
+
+def _us_per_aba_cpp(robot: Any, repeats: int, calls: int = 20000) -> float:
+    """Median us of one ABA call of ``robot`` through the compiled shim, timed in C++."""
+    import numpy as np
+
+    from . import _native
+
+    lib, h = _native.library(), _native.handle(robot.model)
+    assert lib is not None and h is not None
+    n, m = robot.n, robot.model
+    qp, v, u = robot.to_pinocchio(np.zeros(n)), np.zeros(m.nv), np.ones(m.nv)
+    return statistics.median(1e6 * lib.aba_seconds(h, qp, v, u, calls) for _ in range(repeats))
 
 
 def _us_per_aba(robot: Any, repeats: int, calls: int = 5000) -> float:

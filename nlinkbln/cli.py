@@ -47,6 +47,7 @@ _EXAMPLES = {
     "robots": "example:\n  nlinkbln robots",
     "info": "examples:\n  nlinkbln info paper-2dof\n  nlinkbln info panda --lock panda_finger_joint1 --lock panda_finger_joint2",
     "bench": "examples:\n  nlinkbln bench\n  nlinkbln bench --json --repeats 7",
+    "native": "examples:\n  nlinkbln native            # build it (if needed) and say where\n  nlinkbln native --status",
     "sweep": """examples:
   nlinkbln sweep --robot paper-2dof --controller state-feedback --duration 1 \\
       --grid controller.k1=2,5 --grid controller.barrier.b=0.005,0.01 --out sweep/
@@ -117,6 +118,8 @@ def _parser() -> argparse.ArgumentParser:
     _add_sweep(add)
     _add_robots_and_info(add)
     _add_bench(add)
+    nat = add("native", "compile the optional Pinocchio shim (once, about 2 minutes) that makes runs faster")
+    nat.add_argument("--status", action="store_true", help="only say whether runs use it")
     return p
 
 
@@ -633,16 +636,25 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.what in ("steps", "all"):
         out["rk4_steps"] = rows = run_bench(repeats=args.repeats, steps=args.steps)
         if not args.json:
-            print(f"{'robot':<12}{'controller':<18}{'n':>3}{'us/step':>10}{'ABA calls':>11}{'realtime x':>12}")
+            native = any("us_per_step_native" in r for r in rows)
+            head = f"{'robot':<12}{'controller':<18}{'n':>3}{'us/step':>9}{'ABA calls':>10}"
+            print(head + (f"{'native':>9}{'ratio':>7}{'C++ ABA':>9}" if native else "") + f"{'realtime x':>12}")
             for r in rows:
-                print(
-                    f"{r['robot']:<12}{r['controller']:<18}{r['n']:>3}{r['us_per_step']:>10.2f}"
-                    f"{r['aba_calls']:>11.1f}{r['realtime_factor']:>12.1f}"
-                )
+                line = f"{r['robot']:<12}{r['controller']:<18}{r['n']:>3}{r['us_per_step_python']:>9.2f}{r['aba_calls']:>10.1f}"
+                if "us_per_step_native" in r:
+                    line += f"{r['us_per_step_native']:>9.2f}{r['native_over_python']:>7.2f}{r['aba_calls_cpp']:>9.1f}"
+                print(line + f"{r['realtime_factor']:>12.1f}")
             print(
                 f"(median of {args.repeats} repeats of {args.steps} RK4 steps, dt = 1e-4 s, or the observer's RK4 limit "
-                "where it is stiffer; ABA calls: us per step over us per Pinocchio ABA call of the same robot, in the "
-                "same run)\n"
+                "where it is stiffer; us/step: the Python path; ABA calls: us per step over us per Pinocchio ABA call "
+                "of the same robot from Python"
+                + (
+                    "; native: the compiled shim's path, alternated with the Python one in the same run, its ratio to "
+                    "it, and its us per step over one ABA call timed in C++"
+                    if native
+                    else f"; {_native_status()}"
+                )
+                + "; realtime x: of the faster path)\n"
             )
     if args.what in ("integrators", "all"):
         from .bench import run_integrator_bench
@@ -847,6 +859,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _native_status() -> str:
+    from . import _native
+
+    return _native.status()
+
+
+def cmd_native(args: argparse.Namespace) -> int:
+    """``nlinkbln native``."""
+    from . import _native
+
+    if not args.status:
+        print(_native.build())
+    print(_native.status())
+    return 0
+
+
 _COMMANDS = {
     "simulate": cmd_simulate,
     "sweep": cmd_sweep,
@@ -856,6 +884,7 @@ _COMMANDS = {
     "robots": cmd_robots,
     "info": cmd_info,
     "bench": cmd_bench,
+    "native": cmd_native,
 }
 
 

@@ -461,7 +461,7 @@ def simulate(
         wall_seconds=wall,
         steps=loop.accepted,
         rejected_steps=loop.rejected,
-        versions=package_versions(),
+        versions={**package_versions(), "stages": "native" if loop.native else "python"},
         z_final=y0[2 * n :].copy(),
     )
 

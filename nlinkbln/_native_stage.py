@@ -1,0 +1,227 @@
+"""One compiled call per stage: the law's kernels, Pinocchio's terms and the plant's ABA, through
+the compiled shim (:mod:`nlinkbln._native`).
+
+:func:`native_stage` is what :func:`nlinkbln._loop.bind_law` and the plant's ABA do in Python,
+in one kernel: the controller's first kernel, then (``terms`` 2) RNEA at the stage's state and
+acceleration and the Coriolis matrix, or (``terms`` 1) gravity, then its finish kernel, then the
+true plant's ABA into ``out``. The same kernels and the same Pinocchio algorithms run in the same
+order on the same arrays, so it gives the Python path's numbers (the tests compare them).
+
+The package's laws are dispatched on their record type at compile time (``_first``/``_finish``
+below): the kernel is cached once per law record type, never specialised on a type of a user's
+module. A controller with kernels of its own (not the package's) runs the Python path.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from numba import njit
+from numba.extending import overload
+
+from ._callback import call_address
+from ._integrate import NONFINITE, OUTSIDE_BARRIER, RK4_FINISH
+from ._records import address
+from .controllers.common import prepare
+from .controllers.law import LawType, law_finish, law_stage
+from .controllers.model_based import ModelLawType, PDLawType, model_finish, model_prepare, pd_finish
+from .controllers.rbf_blf import RBFLawType, rbf_stage
+
+__all__ = ["TERMS", "dp_stages", "native_kernels", "native_stage", "rk4_run"]
+
+#: a controller's ``terms`` as the kernel's code
+TERMS = {"none": 0, "gravity": 1, "rnea+coriolis": 2}
+
+#: the package's kernel tuples this module runs (a controller declaring one of these runs natively)
+_KERNELS = {
+    (rbf_stage,): RBFLawType,
+    (law_stage,): LawType,
+    (prepare, law_finish): LawType,
+    (model_prepare, model_finish): ModelLawType,
+    (prepare, pd_finish): PDLawType,
+}
+
+
+def native_kernels(kernels: tuple[Any, ...]) -> bool:
+    """Whether a controller's ``kernels`` are ones :func:`native_stage` runs."""
+    return tuple(kernels) in _KERNELS
+
+
+def _first(s, t, h, sys, law, ddq, terms):  # pragma: no cover - replaced by its overload when compiled
+    raise NotImplementedError
+
+
+def _finish(s, t, h, sys, law, R, C):  # pragma: no cover - replaced by its overload when compiled
+    raise NotImplementedError
+
+
+@overload(_first, inline="always")
+def _first_for(s, t, h, sys, law, ddq, terms):
+    if isinstance(law, RBFLawType):
+        return lambda s, t, h, sys, law, ddq, terms: rbf_stage(s, t, h, sys, law, ddq)
+    if isinstance(law, ModelLawType):
+        return lambda s, t, h, sys, law, ddq, terms: model_prepare(s, t, h, sys, law, ddq)
+    if isinstance(law, PDLawType):
+        return lambda s, t, h, sys, law, ddq, terms: prepare(s, t, h, sys, law, ddq)
+    if isinstance(law, LawType):
+
+        def first(s, t, h, sys, law, ddq, terms):
+            if terms == 0:
+                return law_stage(s, t, h, sys, law, ddq)
+            return prepare(s, t, h, sys, law, ddq)
+
+        return first
+    return None
+
+
+@overload(_finish, inline="always")
+def _finish_for(s, t, h, sys, law, R, C):
+    if isinstance(law, ModelLawType):
+        return lambda s, t, h, sys, law, R, C: model_finish(s, t, h, sys, law, R, C)
+    if isinstance(law, PDLawType):
+        return lambda s, t, h, sys, law, R, C: pd_finish(s, t, h, sys, law, R, C)
+    if isinstance(law, LawType):
+        return lambda s, t, h, sys, law, R, C: law_finish(s, t, h, sys, law, R, C)
+    if isinstance(law, RBFLawType):  # no terms: never called
+        return lambda s, t, h, sys, law, R, C: 0
+    return None
+
+
+@njit(cache=True)
+def native_stage(s, t, h, sys, law, ddq, terms, fns, plant, nominal, qp, dq, acc, u, R, C, out):
+    """Stage s of the step [t, t + h]: the law (its kernels and ``terms``: 0 none, 1 gravity,
+    2 RNEA and Coriolis of the ``nominal`` model), then the ``plant``'s ABA at (q, q', u) into
+    ``out``. ``fns`` are the shim's addresses (aba, rnea, coriolis, gravity), ``plant`` and
+    ``nominal`` its model handles; ``qp``, ``dq``, ``acc``, ``u`` the workspace's Pinocchio
+    configuration, stage velocity, RNEA acceleration and plant input. Returns the law's flag
+    (NONFINITE if Pinocchio threw)."""
+    flag = _first(s, t, h, sys, law, ddq, terms)
+    bad = 0
+    if terms != 0:
+        s2 = 0 if s == RK4_FINISH else s
+        if terms == 2:
+            bad |= call_address(fns[1], (nominal, address(qp), address(dq), address(acc), address(R)))
+            bad |= call_address(fns[2], (nominal, address(qp), address(dq), address(C)))
+        else:
+            bad |= call_address(fns[3], (nominal, address(qp), address(R)))
+        flag |= _finish(s2, t, h, sys, law, R, C)
+    bad |= call_address(fns[0], (plant, address(qp), address(dq), address(u), address(out)))
+    if bad != 0:
+        flag |= NONFINITE
+    return flag
+
+
+# ---- the whole fixed-step RK4 loop, compiled ----------------------------------------------------
+#: rk4_run's return codes: the run ended (its flag says how), a stage of a step failed, a progress report is due
+RK4_DONE, RK4_STAGE_FAILED, RK4_REPORT = 0, 1, 2
+#: rk4_run's ``io`` slots: the step j, resume (1: stage 0 of step j is done), the record count,
+#: the flag, the failed stage (1-3), whether step j's start is recorded
+IO_J, IO_RESUME, IO_K, IO_FLAG, IO_FAILED, IO_RECORDED = 0, 1, 2, 3, 4, 5
+
+
+@njit(cache=True, inline="always")
+def _record(k, t, y0, wrec, n, finite_only, rt, ry, rout, rwn, blocks):
+    """Row k of the recorder (what :meth:`nlinkbln._loop.Recorder.add` writes); False when
+    ``finite_only`` and the state or outputs are not finite (a diverged run keeps finite rows)."""
+    if finite_only:
+        for i in range(2 * n):
+            if not math.isfinite(y0[i]):
+                return False
+        for a in range(wrec.shape[0]):
+            for i in range(n):
+                if not math.isfinite(wrec[a, i]):
+                    return False
+    rt[k] = t
+    for i in range(2 * n):
+        ry[k, i] = y0[i]
+    for a in range(wrec.shape[0]):
+        for i in range(n):
+            rout[k, a, i] = wrec[a, i]
+    block_norms(y0, 2 * n, blocks, rwn[k])
+    return True
+
+
+@njit(cache=True)
+def block_norms(y, start, blocks, out):
+    """out[b] = the 2-norm of y[start + blocks[b, 0] : start + blocks[b, 1]] (the weight norms a
+    record holds; summed in order, so the compiled and the Python recorder agree to the bit)."""
+    for b in range(blocks.shape[0]):
+        acc = 0.0
+        for i in range(start + blocks[b, 0], start + blocks[b, 1]):
+            acc += y[i] * y[i]
+        out[b] = math.sqrt(acc)
+
+
+@njit(cache=True, inline="always")
+def _outside(e1, ka, kb, n):
+    """Some joint's e1 at or past the bound of its side (:func:`nlinkbln.result.bound_ratio` >= 1)."""
+    for i in range(n):
+        v = e1[i]
+        if v > 0.0:
+            if v >= kb[i]:
+                return True
+        elif -v >= ka[i] and not (v == 0.0 and ka[i] == 0.0):
+            return True
+    return False
+
+
+@njit(cache=True)
+def rk4_run(io, nsteps, record_every, report, dt, h_last, duration, fatal, stop_unconstrained, rows,
+            sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq, ddq0,
+            y0, wrec, rt, ry, rout, rwn, blocks):  # fmt: skip
+    """The fixed-step RK4 loop of :meth:`nlinkbln._loop.Loop.run_rk4`, compiled: from step
+    ``io[IO_J]`` on, every stage by :func:`native_stage`, every ``record_every``-th step's state
+    into the recorder's arrays (``rt``, ``ry``, ``rout``, ``rwn``; weight norms over z's
+    ``blocks``), until the run ends, a stage of a step fails (the step's start restored in
+    ``ddq``) or a progress report is due (every ``report`` steps). ``rows`` are the e1, ka and
+    kb rows of the outputs. Returns one of the RK4_* codes; ``io`` holds where it stopped."""
+    n = dq.shape[0]
+    j, resume, k = io[IO_J], io[IO_RESUME], io[IO_K]
+    e1r, kar, kbr = rows[0], rows[1], rows[2]
+    while True:
+        if resume == 0:
+            t = j * dt if j < nsteps else duration
+            hp = h_last if j == nsteps else dt
+            flag = native_stage(RK4_FINISH if j else 0, t, hp, sys, law, ddq, terms, fns, plant, nominal,
+                                qp, dq, acc, u, R, C, ddq)  # fmt: skip
+            recorded = j % record_every == 0 or j == nsteps or (flag & fatal) != 0
+            io[IO_RECORDED] = 1 if recorded else 0
+            if recorded:
+                if _record(k, t, y0, wrec, n, (flag & NONFINITE) != 0, rt, ry, rout, rwn, blocks):
+                    k += 1
+                if stop_unconstrained and k > 0 and _outside(rout[k - 1, e1r], rout[k - 1, kar], rout[k - 1, kbr], n):
+                    flag |= OUTSIDE_BARRIER
+                    io[IO_J], io[IO_K], io[IO_FLAG] = j, k, flag
+                    return RK4_DONE
+            if (flag & fatal) != 0 or j == nsteps:
+                io[IO_J], io[IO_K], io[IO_FLAG] = j, k, flag
+                return RK4_DONE
+            if report > 0 and j % report == 0:
+                io[IO_J], io[IO_RESUME], io[IO_K], io[IO_FLAG] = j, 1, k, flag
+                return RK4_REPORT
+        resume = 0
+        t = j * dt
+        h = h_last if j == nsteps - 1 else dt
+        for i in range(n):
+            ddq0[i] = ddq[i]
+        for st in range(1, 4):
+            f = native_stage(st, t, h, sys, law, ddq, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq)
+            if (f & fatal) != 0:
+                for i in range(n):
+                    ddq[i] = ddq0[i]
+                io[IO_J], io[IO_RESUME], io[IO_K], io[IO_FLAG], io[IO_FAILED] = j, 0, k, f & fatal, st
+                return RK4_STAGE_FAILED
+        j += 1
+
+
+@njit(cache=True)
+def dp_stages(t, h, bad, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq):
+    """Stages 1-6 of a Dormand-Prince step [t, t + h] by :func:`native_stage`, from ``ddq`` (stage
+    0's q'', replaced by each stage's): 0, or 16 s + flag for the first stage s whose flag has a
+    ``bad`` bit (the loop rejects the step there)."""
+    for s in range(1, 7):
+        f = native_stage(s, t, h, sys, law, ddq, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq)
+        if (f & bad) != 0:
+            return 16 * s + f
+    return 0

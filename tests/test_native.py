@@ -1,0 +1,152 @@
+"""The compiled Pinocchio shim (issue 23.3): the same numbers as the Python path, on ur5 and paper-2dof.
+
+Every entry point that runs a stage through the shim (the compiled RK4 loop, the adaptive
+loop's six stages in one call) is compared with NLINKBLN_NATIVE=0, sample for sample. The shim
+is built here if it is not (``.ci/run`` builds it before the tests).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from _pid_law import PIDGravity
+from test_wild import MIMIC_GRIPPER
+
+import nlinkbln as nb
+from nlinkbln import _native
+from nlinkbln._loop import bind_native
+from nlinkbln.exceptions import ConfigurationError
+
+
+class PIDAlone(PIDGravity):
+    """The PID law with no Pinocchio terms (its kernel runs alone)."""
+
+    terms = "none"
+
+
+@pytest.fixture(scope="module")
+def lib() -> _native.NativeLibrary:
+    if _native._compiler() is None:  # pragma: no cover - every CI machine has gcc
+        pytest.skip("no C++ compiler on this machine")
+    _native.build()
+    got = _native.library() if _native.mode() != "0" else _native.NativeLibrary(_native.library_path())
+    assert got is not None
+    return got
+
+
+def _run(
+    monkeypatch: pytest.MonkeyPatch, native: bool, plant: nb.Plant, ctrl: nb.Controller, **kw
+) -> nb.SimulationResult:
+    monkeypatch.setenv("NLINKBLN_NATIVE", "1" if native else "0")
+    return nb.simulate(plant, ctrl, **kw)
+
+
+def _same(a: nb.SimulationResult, b: nb.SimulationResult) -> None:
+    assert a.status == b.status and a.t.shape == b.t.shape
+    for name in ("t", "q", "dq", "tau", "dtau", "e1", "e2", "dq_hat", "weight_norms"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+CONTROLLERS = {
+    "model-based": lambda: nb.ModelBased(),
+    "state-feedback": lambda: nb.StateFeedback(),
+    "output-feedback": lambda: nb.OutputFeedback(),
+    "pd": lambda: nb.PDGravity(),
+    "law-gravity": lambda: PIDGravity(),
+    "law-alone": lambda: PIDAlone(),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(CONTROLLERS))
+@pytest.mark.parametrize("robot", ["paper-2dof", "ur5"])
+@pytest.mark.parametrize("integrator", ["rk4", "adaptive"])
+def test_the_shim_gives_the_python_paths_numbers(
+    lib: _native.NativeLibrary, monkeypatch: pytest.MonkeyPatch, robot: str, kind: str, integrator: str
+) -> None:
+    """Same kernels, same Pinocchio algorithms, same order: every recorded sample equal to the bit."""
+    model = nb.load_robot(robot)
+    plant = nb.Plant(model)
+    kw = dict(duration=0.05, integrator=integrator, dt=1e-4)
+    a = _run(monkeypatch, False, plant, CONTROLLERS[kind](), **kw)
+    b = _run(monkeypatch, True, plant, CONTROLLERS[kind](), **kw)
+    assert a.status == "completed"
+    _same(a, b)
+
+
+def test_the_shim_is_used_where_it_can_be(lib: _native.NativeLibrary, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A package law on a model without mimic joints runs natively (the result says so); NLINKBLN_NATIVE=0 never does."""
+    plant = nb.Plant(nb.load_robot("paper-2dof"))
+    kw = dict(duration=0.002, integrator="rk4", dt=1e-4)
+    assert _run(monkeypatch, True, plant, nb.StateFeedback(), **kw).versions["stages"] == "native"
+    assert _run(monkeypatch, False, plant, nb.StateFeedback(), **kw).versions["stages"] == "python"
+
+
+@pytest.mark.parametrize("robot", ["paper-2dof", "ur5", "panda", "talos_arm"])
+def test_the_shims_dynamics_are_pinocchios(lib: _native.NativeLibrary, robot: str) -> None:
+    """ABA, RNEA, the Coriolis matrix and gravity through the shim equal the Python binding's at random states."""
+    import ctypes
+
+    m = nb.load_robot(robot).model
+    d = m.createData()
+    h = _native.handle(m)
+    assert h is not None
+    assert _native.FUNCTIONS == ("nb_aba", "nb_rnea", "nb_coriolis", "nb_gravity") and lib.addresses.shape == (4,)
+    rng = np.random.default_rng(7)
+    P = ctypes.c_void_p
+    for _ in range(5):
+        q = pin.integrate(m, pin.neutral(m), rng.normal(size=m.nv))
+        v, a = rng.normal(size=m.nv), rng.normal(size=m.nv)
+        out, C = np.zeros(m.nv), np.zeros((m.nv, m.nv))
+        lib.lib.nb_aba(h, q.ctypes.data, v.ctypes.data, a.ctypes.data, out.ctypes.data)
+        assert np.array_equal(out, pin.aba(m, d, q, v, a))
+        lib.lib.nb_rnea.argtypes = [P] * 5
+        lib.lib.nb_rnea(h, q.ctypes.data, v.ctypes.data, a.ctypes.data, out.ctypes.data)
+        assert np.array_equal(out, pin.rnea(m, d, q, v, a))
+        lib.lib.nb_coriolis.argtypes = [P] * 4
+        lib.lib.nb_coriolis(h, q.ctypes.data, v.ctypes.data, C.ctypes.data)
+        assert np.array_equal(C, pin.computeCoriolisMatrix(m, d, q, v))
+        lib.lib.nb_gravity.argtypes = [P] * 3
+        lib.lib.nb_gravity(h, q.ctypes.data, out.ctypes.data)
+        assert np.array_equal(out, pin.computeGeneralizedGravity(m, d, q))
+
+
+def test_a_stop_on_violation_and_a_failed_step_end_the_compiled_loop_as_the_python_one(
+    lib: _native.NativeLibrary, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The unconstrained law at gain 5 crosses the bound (claim 4): both loops stop at the same
+    sample with the same message; a step too long for the barrier fails at the same stage."""
+    plant = nb.Plant(nb.load_robot("paper-2dof"))
+    kw = dict(duration=0.2, integrator="rk4", dt=1e-4, stop_on_violation=True)
+    a = _run(monkeypatch, False, plant, nb.StateFeedback(barrier=nb.Quadratic()), **kw)
+    b = _run(monkeypatch, True, plant, nb.StateFeedback(barrier=nb.Quadratic()), **kw)
+    assert a.status == "constraint_violated" and a.message == b.message
+    _same(a, b)
+    kw = dict(duration=0.2, integrator="rk4", dt=5e-3)
+    a = _run(monkeypatch, False, plant, nb.StateFeedback(), **kw)
+    b = _run(monkeypatch, True, plant, nb.StateFeedback(), **kw)
+    assert a.status != "completed" and a.status == b.status and a.message == b.message
+    _same(a, b)
+
+
+def test_a_model_with_mimic_joints_runs_the_python_path(
+    lib: _native.NativeLibrary, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """Its ABA and Coriolis matrix are the package's (CRBA and RNEA, a projection), not the shim's."""
+    path = tmp_path / "mimic_gripper.urdf"
+    path.write_text(MIMIC_GRIPPER)
+    robot = nb.load_robot(path, locked_joints=["arm"])
+    assert robot.mimic_joints
+    monkeypatch.setenv("NLINKBLN_NATIVE", "1")
+    plant = nb.Plant(robot)
+    assert bind_native(nb.StateFeedback(), robot, plant.true_robot, None, 1e-4) is None  # type: ignore[arg-type]
+    r = nb.simulate(plant, nb.StateFeedback(), duration=0.01, integrator="rk4", dt=1e-4)
+    assert r.status == "completed"
+
+
+def test_a_bad_mode_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("NLINKBLN_NATIVE", "yes")
+    with pytest.raises(ConfigurationError, match="NLINKBLN_NATIVE='yes'; expected auto, 1"):
+        _native.mode()
