@@ -234,6 +234,7 @@ class Loop:
         self.accepted = 0
         self.rejected = 0
         self.stop_unconstrained = False
+        self.t_reached = 0.0  # where the compiled RK4 loop has got to (for an interrupted run)
         truth = plant.true_robot  # the plant's (its inertias off by the model error, if any)
         pmodel, pdata = truth.model, truth.data
         self.qp = qp = work.qp
@@ -410,7 +411,7 @@ class Loop:
                     f"at t = {t:.6g} s"
                 )
         except KeyboardInterrupt:
-            return self._interrupted(t, rec)
+            return self._interrupted(self.t_reached if self.native_rk4 is not None else t, rec)
         if progress is not None:
             progress(min(t, duration), duration)
         return status, t, message
@@ -437,15 +438,17 @@ class Loop:
         head = (io, nsteps, record_every, every, dt, h_last, duration, fatal, stop, rows)
         run = entry_point(rk4_run, head + args)
         while True:
-            code = run(io, nsteps, record_every, every, dt, h_last, duration, fatal, stop, rows, *args)
-            j = int(io[IO_J])
-            rec.k = int(io[IO_K])
-            t = j * dt if j < nsteps else duration
+            try:
+                code = run(io, nsteps, record_every, every, dt, h_last, duration, fatal, stop, rows, *args)
+            finally:  # also on Ctrl-C (seen when the call returns): the records and time reached so far
+                j = int(io[IO_J])
+                rec.k = int(io[IO_K])
+                self.t_reached = t = j * dt if j < nsteps else duration
+                self.accepted = j
             if code == RK4_REPORT:
                 progress(t, duration)  # type: ignore[misc]
                 continue
             break
-        self.accepted = j
         flag, failed = int(io[IO_FLAG]), 0
         if code == RK4_STAGE_FAILED:
             failed = int(io[IO_FAILED])

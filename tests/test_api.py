@@ -49,7 +49,17 @@ def test_every_public_callable_has_a_docstring() -> None:
 def test_every_cli_command_has_help() -> None:
     parser = cli._parser()
     sub = next(a for a in parser._actions if a.dest == "command")
-    assert set(sub.choices) == {"simulate", "reproduce", "record", "check", "sweep", "robots", "info", "bench"}
+    assert set(sub.choices) == {
+        "simulate",
+        "reproduce",
+        "record",
+        "check",
+        "sweep",
+        "robots",
+        "info",
+        "bench",
+        "native",
+    }
     for name, sp in sub.choices.items():
         for action in sp._actions:
             if action.dest not in ("help", "debug"):
