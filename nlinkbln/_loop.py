@@ -27,6 +27,8 @@ from .trajectory import REF_EXTERNAL, Reference
 __all__ = ["Loop", "Recorder", "bind_law", "bind_native", "entry_point"]
 
 DIVERGENCE_Q = K.DIVERGENCE_Q
+#: the compiled RK4 loop returns to Python at least every this many steps (Ctrl-C, progress)
+NATIVE_CHUNK = 2000
 _E1 = K.OUTPUTS.index("e1")
 _KA, _KB = K.OUTPUTS.index("ka"), K.OUTPUTS.index("kb")
 
@@ -434,7 +436,9 @@ class Loop:
         io[IO_K] = rec.k
         dt, duration, progress = self.dt, self.duration, self.progress
         stop = 1 if self.stop_unconstrained else 0
-        every = report if progress is not None else 0
+        # back in Python every CHUNK steps (tens of ms): Ctrl-C is seen there, and progress reported
+        every = min(report, NATIVE_CHUNK)
+        next_report = report
         head = (io, nsteps, record_every, every, dt, h_last, duration, fatal, stop, rows)
         run = entry_point(rk4_run, head + args)
         while True:
@@ -446,7 +450,9 @@ class Loop:
                 self.t_reached = t = j * dt if j < nsteps else duration
                 self.accepted = j
             if code == RK4_REPORT:
-                progress(t, duration)  # type: ignore[misc]
+                if progress is not None and j >= next_report:
+                    progress(t, duration)
+                    next_report = (j // report + 1) * report
                 continue
             break
         flag, failed = int(io[IO_FLAG]), 0

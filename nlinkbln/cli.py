@@ -582,6 +582,14 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         f"\n{len(rep.results)} runs in {rep.wall_seconds:.1f} s wall; wrote {args.out}/ "
         f"(REPORT.md, claims.json, summary.csv, fig05-fig14.{args.format}, runs/)"
     )
+    from . import _native
+
+    stages = {r.versions.get("stages", "python") for r in rep.results.values()}
+    if stages != {"native"} and _native.mode() != "0":
+        print(
+            f"(the runs took the {_native_status()}: `nlinkbln native` builds it once, in about 2.5 minutes, "
+            "and halves this time with the same numbers)"
+        )
     if args.strict and not rep.all_claims_hold:
         print("nlinkbln: --strict: some claims do not hold", file=sys.stderr)
         return 1

@@ -10,7 +10,7 @@ algorithms as C functions, so one compiled call runs a whole stage
 It is built by ``nlinkbln native`` (or :func:`build`) with the machine's C++ compiler against the
 headers the ``pin`` wheel ships and Eigen's (the ``cmeel-eigen`` wheel): about two minutes and
 4 GB of memory, once, into a cache folder keyed by the source, Pinocchio's prefix and version
-and the compiler. Until it is built, runs take the Python path (same numbers, slower). A model crosses as Pinocchio's own serialization, so
+and the compiler. Until it is built, runs take the Python path (same numbers, slower); ``nlinkbln reproduce`` and ``nlinkbln bench`` say so. A model crosses as Pinocchio's own serialization, so
 the C++ model is the Python one; :func:`handle` checks that both give the same ABA before a
 run uses it.
 
@@ -183,23 +183,10 @@ class NativeLibrary:
 
 
 _LIB: list[Any] = []  # [NativeLibrary or None] once decided in this process
-_HINTED: list[bool] = []
-
-
-def _hint() -> None:
-    """Say once per process that the shim would make runs faster, and how to build it."""
-    if not _HINTED:
-        _HINTED.append(True)
-        print(
-            "nlinkbln: runs take the Python path; `nlinkbln native` compiles Pinocchio's shim once (about 2 "
-            "minutes) for 2-3x faster fixed-step runs (NLINKBLN_NATIVE=0 hides this note)",
-            file=sys.stderr,
-        )
 
 
 def library() -> NativeLibrary | None:
-    """The shim, loaded (None when :func:`mode` is "0", or with "auto" while it is not built:
-    then a one-line note says how to build it).
+    """The shim, loaded (None when :func:`mode` is "0", or with "auto" while it is not built).
 
     Raises:
         ConfigurationError: ``NLINKBLN_NATIVE=1`` and it cannot be built or loaded.
@@ -212,7 +199,6 @@ def library() -> NativeLibrary | None:
     path = library_path()
     if not path.is_file():
         if m == "auto":
-            _hint()
             return None
         build()
     try:
@@ -279,4 +265,4 @@ def status() -> str:
     if failed.is_file():
         first = next((ln for ln in failed.read_text().splitlines() if ln.strip()), "")
         return f"Python path (the shim's build failed: {first[:120]}; see {failed})"
-    return "Python path (the compiled shim is not built: nlinkbln native)"
+    return "Python path (the compiled Pinocchio shim is not built)"
