@@ -30,10 +30,11 @@ def _exit_on_interrupt_while_importing() -> None:
 _import_interrupt = None  # the handler above, while it is installed
 _exit_on_interrupt_while_importing()
 
-from ._numba_cache import choose_cache_dir, install_cache_locator  # noqa: E402
+from ._numba_cache import choose_cache_dir, hold_sigint_while_compiling, install_cache_locator  # noqa: E402
 
 choose_cache_dir()  # before numba is imported: it reads NUMBA_CACHE_DIR once
 install_cache_locator()  # before any kernel is defined: a cached kernel is stale when any module changes
+hold_sigint_while_compiling()  # Ctrl-C mid-compilation is delivered when the kernel is whole
 
 from .barriers import LogBarrier, Quadratic, TanBarrier  # noqa: E402
 from .controllers import (

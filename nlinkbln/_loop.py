@@ -47,9 +47,9 @@ class Recorder:
         self.wn = np.zeros((m, len(self.blocks)))
         from ._native_stage import block_norms
 
-        self._norms = block_norms
         #: the blocks' (start, stop) in z, for the compiled norms
         self.block_bounds = np.array([[sl.start, sl.stop] for _, sl in self.blocks], dtype=np.int64).reshape(-1, 2)
+        self._norms = entry_point(block_norms, (self.y[0], 0, self.block_bounds, self.wn[0]))
 
     def add_final(self, t: float, work: K.Workspace) -> None:
         """Record the state a run ends on, unless its time is recorded already (t stays increasing)."""
@@ -465,6 +465,124 @@ class Loop:
                 rec.add(t, self.work)
         return flag, failed, t
 
+    def _run_adaptive_native(
+        self,
+        record_dt: float,
+        hmax: float,
+        rtol: float,
+        atol: float,
+        hmin: float,
+        max_steps: int,
+        rec: Recorder,
+        h: float,
+        ddq0: np.ndarray,
+    ) -> tuple[str, float, str]:
+        """:meth:`run_adaptive` after its first stage, in compiled code (:func:`nlinkbln._native_stage.dp_run`):
+        Python runs between progress reports (every 1 % of the run or 500 steps) and words the ending."""
+        from . import _native_stage as N
+
+        assert self.native_rk4 is not None
+        work, duration, progress = self.work, self.duration, self.progress
+        OUT, NONF = K.OUTSIDE_BARRIER, K.NONFINITE
+        constrained = self.controller.constrained
+        bad = NONF | (OUT if constrained else 0)
+        ny, n = work.y0.shape[0], self.n
+        fs = np.array([0.0, h, 1e-4, record_dt, duration / 100.0])
+        io = np.zeros(7, dtype=np.int64)
+        io[N.DIO_K], io[N.DIO_K_REC] = rec.k, 1
+        rows = np.array([_E1, _KA, _KB], dtype=np.int64)
+        head = (duration, record_dt, hmax, rtol, atol, hmin, int(max_steps), float(self.noise_dt), bad,
+                1 if constrained else 0, 1 if self.stop_unconstrained else 0, duration / 100.0, 500, rows,
+                self._dense_w)  # fmt: skip
+        args = (
+            *self.native_rk4[:-1], np.array(ddq0, dtype=np.float64), work.record, work.y0, work.ys, work.k, work.rec,
+            np.zeros(n), np.zeros(n), np.zeros((5, ny)), np.zeros(ny), np.zeros(ny), np.zeros_like(work.rec),
+            rec.t, rec.y, rec.out, rec.wn, rec.block_bounds,
+        )  # fmt: skip
+        run = entry_point(N.dp_run, (fs, io, *head, *args))
+        t = 0.0
+        try:
+            while True:
+                try:
+                    code = run(fs, io, *head, *args)
+                finally:  # also on Ctrl-C (seen when the call returns): what was reached
+                    t = float(fs[N.FS_T])
+                    rec.k = int(io[N.DIO_K])
+                    self.accepted, self.rejected = int(io[N.DIO_ACCEPTED]), int(io[N.DIO_REJECTED])
+                if code != N.DP_REPORT:
+                    break
+                fs[N.FS_NEXT_REPORT] = t + duration / 100.0
+                if progress is not None:
+                    progress(t, duration)
+        except KeyboardInterrupt:
+            return self._interrupted(t, rec)
+        flag, comp = int(io[N.DIO_FLAG]), int(io[N.DIO_COMP])
+        if code == N.DP_COMPLETED:
+            rec.add_final(t, work)
+            if progress is not None:
+                progress(min(t, duration), duration)
+            return "completed", t, ""
+        if code == N.DP_MAX_STEPS:
+            rec.add_final(t, work)
+            return (
+                "max_steps_reached",
+                t,
+                (
+                    f"after {max_steps} steps the run reached only t = {t:.6g} s (mean step "
+                    f"{t / max(self.accepted, 1):.3g} s); the step is limited by {self._component_joint(comp)}: "
+                    "raise rtol/atol or look at that joint's gains, limits and inertia"
+                ),
+            )
+        if code == N.DP_VIOLATED_STEP:
+            joint, ratio = self._worst_joint(self.aux_e1, self.rec_bounds)
+            return (
+                "constraint_violated",
+                t,
+                f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s",
+            )
+        if code == N.DP_FLOOR:
+            rec.add_final(t, work)
+            return "step_too_small", t, f"at t = {t:.6g} s {self._floor_reason(flag, hmin)}"
+        if code == N.DP_DIVERGED:
+            return (
+                "diverged",
+                t,
+                (
+                    f"the state diverged (non-finite, |q| > {DIVERGENCE_Q:g} or |dq| > {K.DIVERGENCE_DQ:g}) "
+                    f"at t = {t:.6g} s"
+                ),
+            )
+        if code == N.DP_VIOLATED_RECORD:
+            t_hit = rec.t[rec.k - 1]
+            e1_, ka_, kb_ = self._last_e1_bounds(rec)
+            joint, ratio = self._worst_joint(e1_, (ka_, kb_))
+            return (
+                "constraint_violated",
+                t_hit,
+                f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t_hit:.6g} s",
+            )
+        rec.add_final(t, work)  # DP_TOO_SMALL
+        return (
+            "step_too_small",
+            t,
+            (
+                f"at t = {t:.6g} s the error estimate needs a step below {hmin:g} s; it is largest in "
+                f"{self._component_joint(comp)}: raise rtol/atol ({rtol:g}/{atol:g}) or look at that "
+                "joint's gains and limits"
+            ),
+        )
+
+    def _floor_reason(self, flag: int, hmin: float) -> str:
+        """Why every step down to hmin failed (the stage's flag): a barrier crossing or an overflow."""
+        if flag & K.OUTSIDE_BARRIER:
+            joint, ratio = self._worst_joint(self.e1_row, self.stage_bounds)
+            return (
+                f"every step down to {hmin:g} s puts joint {joint!r} outside the barrier "
+                f"(|e1| = {ratio:.4g} b at a stage; the accepted state is inside): the error is being "
+                "driven into the bound; raise b, the gains or the effort limits, or slow the reference"
+            )
+        return f"every step down to {hmin:g} s overflows (non-finite): the closed loop is unstable"
+
     def _native_dp(self) -> Callable[[float, float, int, np.ndarray], int] | None:
         """``steps(t, h, bad, ddq) -> code``: stages 1-6 of a Dormand-Prince step in one compiled
         call (:func:`nlinkbln._native_stage.dp_stages`), or None (the Python stages)."""
@@ -480,24 +598,21 @@ class Loop:
 
         return steps
 
-    def _dense(self, h: float) -> tuple[np.ndarray, ...]:
+    def _dense(self, h: float) -> np.ndarray:
         """Hairer's continuous extension of the step just taken (before it is accepted): the five
-        coefficients with y(t + theta h) = r1 + theta (r2 + (1 - theta) (r3 + theta (r4 + (1 - theta) r5)))."""
+        coefficients (rows) with y(t + theta h) = r1 + theta (r2 + (1 - theta) (r3 + theta (r4 + (1 - theta) r5)))."""
         work = self.work
-        k = work.k
-        y0, y1 = work.y0.copy(), work.ys.copy()
-        dy = y1 - y0
-        b = h * k[0] - dy
-        return y0, dy, b, dy - h * k[6] - b, h * (self._dense_w @ k)
+        r = np.zeros((5, work.y0.shape[0]))
+        self._dense_fn(h, work.y0, work.ys, work.k, self._dense_w, r)
+        return r
 
-    def _record_between(self, t_rec: float, t: float, h: float, coeffs: tuple[np.ndarray, ...], rec: Recorder) -> int:
+    def _record_between(self, t_rec: float, t: float, h: float, coeffs: np.ndarray, rec: Recorder) -> int:
         """Record the interpolated state at t_rec in (t, t + h): the law evaluated there (stage 0 on
         the interpolant, the workspace's accepted state, first slope and record restored after)."""
         work = self.work
-        r1, r2, r3, r4, r5 = coeffs
         th = (t_rec - t) / h
         y0, k0, keep = work.y0, work.k[0].copy(), (work.y0.copy(), work.rec.copy())
-        y0[:] = r1 + th * (r2 + (1.0 - th) * (r3 + th * (r4 + (1.0 - th) * r5)))
+        self._interp_fn(th, coeffs, y0)
         flag, _ = self.stage(0, t_rec, 0.0, self._zero_ddq)
         rec.add(t_rec, work, finite_only=True)
         y0[:] = keep[0]
@@ -517,7 +632,14 @@ class Loop:
         Hairer's continuous extension (dense output), so the record interval does not cut the steps;
         steps land on the noise's hold boundaries and on the duration."""
         work, wrec, stage = self.work, self.work.record, self.stage
+        from ._native_stage import dense_coefficients, interpolate
+
         self._dense_w = np.array(K.DP_DENSE)
+        ny = self.work.y0.shape[0]
+        self._dense_fn = entry_point(
+            dense_coefficients, (0.0, self.work.y0, self.work.ys, self.work.k, self._dense_w, np.zeros((5, ny)))
+        )
+        self._interp_fn = entry_point(interpolate, (0.0, np.zeros((5, ny)), self.work.y0))
         self._zero_ddq = np.zeros(self.n)
         progress, duration = self.progress, self.duration
         OUT, NONF = K.OUTSIDE_BARRIER, K.NONFINITE
@@ -538,6 +660,8 @@ class Loop:
         last_reject = False
         status, message = "completed", ""
         comp = 0
+        if self.native_rk4 is not None:
+            return self._run_adaptive_native(record_dt, hmax, rtol, atol, hmin, max_steps, rec, h, ddq0)
         try:
             while t < duration * (1 - 1e-12):
                 if self.accepted + self.rejected >= max_steps:
@@ -590,17 +714,8 @@ class Loop:
                     self.rejected += 1
                     last_reject = True
                     if at_floor:
-                        if flag & OUT:
-                            joint, ratio = self._worst_joint(self.e1_row, self.stage_bounds)
-                            why = (
-                                f"every step down to {hmin:g} s puts joint {joint!r} outside the barrier "
-                                f"(|e1| = {ratio:.4g} b at a stage; the accepted state is inside): the error is being "
-                                "driven into the bound; raise b, the gains or the effort limits, or slow the reference"
-                            )
-                        else:
-                            why = f"every step down to {hmin:g} s overflows (non-finite): the closed loop is unstable"
                         rec.add_final(t, work)
-                        return "step_too_small", t, f"at t = {t:.6g} s {why}"
+                        return "step_too_small", t, f"at t = {t:.6g} s {self._floor_reason(flag, hmin)}"
                     h = max(0.25 * h, hmin)
                     continue
                 err, comp = error(h, wrec, ddq, rtol, atol)

@@ -21,14 +21,16 @@ from numba import njit
 from numba.extending import overload
 
 from ._callback import call_address
-from ._integrate import NONFINITE, OUTSIDE_BARRIER, RK4_FINISH
+from ._integrate import NONFINITE, OUTSIDE_BARRIER, RK4_FINISH, dp_accept, dp_error
 from ._records import address
 from .controllers.common import prepare
 from .controllers.law import LawType, law_finish, law_stage
 from .controllers.model_based import ModelLawType, PDLawType, model_finish, model_prepare, pd_finish
 from .controllers.rbf_blf import RBFLawType, rbf_stage
 
-__all__ = ["TERMS", "dp_stages", "native_kernels", "native_stage", "rk4_run"]
+__all__ = [
+    "TERMS", "dense_coefficients", "dp_run", "dp_stages", "interpolate", "native_kernels", "native_stage", "rk4_run",
+]  # fmt: skip
 
 #: a controller's ``terms`` as the kernel's code
 TERMS = {"none": 0, "gravity": 1, "rnea+coriolis": 2}
@@ -225,3 +227,174 @@ def dp_stages(t, h, bad, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R
         if (f & bad) != 0:
             return 16 * s + f
     return 0
+
+
+# ---- Dormand-Prince: dense output shared by both loops, and the whole loop compiled ------------
+@njit(cache=True)
+def dense_coefficients(h, y0, ys, k, w, r):
+    """Hairer's continuous extension of the step [t, t + h] just taken (before it is accepted):
+    the rows of ``r`` (5, ny) with y(t + theta h) = r0 + theta (r1 + (1 - theta) (r2 + theta (r3 +
+    (1 - theta) r4))); ``w`` the weights of the fifth (:data:`nlinkbln._integrate.DP_DENSE`)."""
+    for j in range(y0.shape[0]):
+        dy = ys[j] - y0[j]
+        b = h * k[0, j] - dy
+        acc = 0.0
+        for m in range(7):
+            acc += w[m] * k[m, j]
+        r[0, j], r[1, j], r[2, j] = y0[j], dy, b
+        r[3, j] = dy - h * k[6, j] - b
+        r[4, j] = h * acc
+
+
+@njit(cache=True)
+def interpolate(th, r, y):
+    """y = the continuous extension (rows ``r`` of :func:`dense_coefficients`) at theta = ``th``."""
+    for j in range(y.shape[0]):
+        y[j] = r[0, j] + th * (r[1, j] + (1.0 - th) * (r[2, j] + th * (r[3, j] + (1.0 - th) * r[4, j])))
+
+
+#: dp_run's return codes (what ended the call; the Python loop turns each into a status and message)
+DP_COMPLETED, DP_MAX_STEPS, DP_VIOLATED_STEP, DP_FLOOR, DP_DIVERGED, DP_VIOLATED_RECORD, DP_TOO_SMALL, DP_REPORT = (
+    range(8)
+)
+#: dp_run's ``fs`` slots (floats) and ``io`` slots (ints)
+FS_T, FS_H, FS_ERR_OLD, FS_T_REC, FS_NEXT_REPORT = range(5)
+DIO_K, DIO_K_REC, DIO_LAST_REJECT, DIO_COMP, DIO_ACCEPTED, DIO_REJECTED, DIO_FLAG = range(7)
+
+
+@njit(cache=True)
+def dp_run(fs, io, duration, record_dt, hmax, rtol, atol, hmin, max_steps, noise, bad, constrained,
+           stop_unconstrained, report_dt, chunk, rows, w,
+           sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq0,
+           wrec, y0, ys, k, wout, ddq, scratch, coeffs, keep_y, keep_k, keep_rec,
+           rt, ry, rout, rwn, blocks):  # fmt: skip
+    """The adaptive loop of :meth:`nlinkbln._loop.Loop.run_adaptive`, compiled (the same steps in
+    the same order: Dormand-Prince 5(4), rejection at the barrier, Hairer's PI controller, steps
+    landing on the noise's hold boundaries, records from the continuous extension). Runs from the
+    state in ``fs``/``io`` until the run ends or ends early (the DP_* code says how; the record
+    that goes with it is written) or ``chunk`` steps or ``report_dt`` of time have passed
+    (DP_REPORT: call again to go on)."""
+    n = dq.shape[0]
+    t, h, err_old, t_rec, next_report = fs[FS_T], fs[FS_H], fs[FS_ERR_OLD], fs[FS_T_REC], fs[FS_NEXT_REPORT]
+    kk, k_rec, last_reject, comp = io[DIO_K], io[DIO_K_REC], io[DIO_LAST_REJECT] == 1, io[DIO_COMP]
+    accepted, rejected = io[DIO_ACCEPTED], io[DIO_REJECTED]
+    e1r, kar, kbr = rows[0], rows[1], rows[2]
+    flag = 0
+    code = DP_COMPLETED
+    taken = 0
+    while t < duration * (1 - 1e-12):
+        if taken >= chunk or t >= next_report:
+            code = DP_REPORT
+            break
+        if accepted + rejected >= max_steps:
+            code = DP_MAX_STEPS
+            break
+        t_break = duration
+        if noise > 0.0:
+            t_break = min(t_break, (math.floor(t / noise + 1e-9) + 1) * noise)
+        h = min(h, hmax)
+        h_nat = h
+        landing = t + h >= t_break - 1e-12 * max(1.0, t_break)
+        if landing:
+            h = t_break - t
+        for i in range(n):
+            ddq[i] = ddq0[i]
+        c = dp_stages(t, h, bad, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq)
+        taken += 1
+        if c != 0:
+            fail, flag = c >> 4, c & 15
+            at_floor = h <= hmin * 1.000001
+            if fail == 6 and at_floor and (flag & NONFINITE) == 0:
+                e, _ = dp_error(h, wrec, ddq, rtol, atol)
+                if e <= 1.0:  # an accurate step whose new state is outside: a real violation
+                    dp_accept(wrec)
+                    t = t_break if landing else t + h
+                    accepted += 1
+                    if _record(kk, t, y0, wout, n, False, rt, ry, rout, rwn, blocks):
+                        kk += 1
+                    code = DP_VIOLATED_STEP
+                    break
+            rejected += 1
+            last_reject = True
+            if at_floor:
+                code = DP_FLOOR
+                break
+            h = max(0.25 * h, hmin)
+            continue
+        err, comp = dp_error(h, wrec, ddq, rtol, atol)
+        if err <= 1.0:
+            t_new = t_break if landing else t + h
+            dense = t_rec < t_new * (1 - 1e-12)
+            if dense:
+                dense_coefficients(h, y0, ys, k, w, coeffs)
+            flag = dp_accept(wrec)
+            t_old, t = t, t_new
+            for i in range(n):
+                ddq0[i] = ddq[i]
+            accepted += 1
+            if (flag & NONFINITE) != 0:
+                if _record(kk, t, y0, wout, n, True, rt, ry, rout, rwn, blocks):
+                    kk += 1
+                code = DP_DIVERGED
+                break
+            if noise > 0.0 and landing and abs(t / noise - round(t / noise)) < 1e-9:
+                # a new noise sample starts here: stage 0 again (first-same-as-last would carry the
+                # last sample's slope into the new interval)
+                native_stage(0, t, h, sys, law, ddq0, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq0)
+            hit = False
+            while t_rec <= t * (1 + 1e-12) and t_rec <= duration * (1 + 1e-12):
+                f_rec = 0
+                if abs(t_rec - t) <= 1e-12 * max(1.0, t):  # on the step: its own state
+                    if _record(kk, t, y0, wout, n, False, rt, ry, rout, rwn, blocks):
+                        kk += 1
+                else:  # between steps: the law at the continuous extension's state
+                    th = (t_rec - t_old) / (t - t_old)
+                    for j in range(y0.shape[0]):
+                        keep_y[j] = y0[j]
+                        keep_k[j] = k[0, j]
+                    for a in range(wout.shape[0]):
+                        for i in range(n):
+                            keep_rec[a, i] = wout[a, i]
+                    interpolate(th, coeffs, y0)
+                    for i in range(n):
+                        scratch[i] = 0.0
+                    f_rec = native_stage(0, t_rec, 0.0, sys, law, scratch, terms, fns, plant, nominal, qp, dq, acc,
+                                         u, R, C, scratch)  # fmt: skip
+                    if _record(kk, t_rec, y0, wout, n, True, rt, ry, rout, rwn, blocks):
+                        kk += 1
+                    for j in range(y0.shape[0]):
+                        y0[j] = keep_y[j]
+                        k[0, j] = keep_k[j]
+                    for a in range(wout.shape[0]):
+                        for i in range(n):
+                            wout[a, i] = keep_rec[a, i]
+                k_rec += 1
+                t_rec = k_rec * record_dt
+                if ((f_rec & OUTSIDE_BARRIER) != 0 and constrained) or (
+                    stop_unconstrained
+                    and kk > 0
+                    and _outside(rout[kk - 1, e1r], rout[kk - 1, kar], rout[kk - 1, kbr], n)
+                ):
+                    hit = True
+                    break
+            if hit:
+                code = DP_VIOLATED_RECORD
+                break
+            # Hairer's DOPRI5 PI controller: growth in [0.2, 10], none right after a rejection
+            q = max(0.1, min(5.0, err**0.17 / err_old**0.04 / 0.9))
+            growth = min(1.0, 1.0 / q) if last_reject else 1.0 / q
+            err_old = max(err, 1e-4)
+            last_reject = False
+            h = h * growth if not landing or growth < 1.0 else max(h * growth, h_nat)
+        else:
+            rejected += 1
+            last_reject = True
+            h_new = h * max(0.2, 0.9 / err**0.17)
+            if h_new < hmin:
+                code = DP_TOO_SMALL
+                break
+            h = h_new
+    fs[FS_T], fs[FS_H], fs[FS_ERR_OLD], fs[FS_T_REC] = t, h, err_old, t_rec
+    io[DIO_K], io[DIO_K_REC], io[DIO_LAST_REJECT], io[DIO_COMP] = kk, k_rec, 1 if last_reject else 0, comp
+    io[DIO_ACCEPTED], io[DIO_REJECTED], io[DIO_FLAG] = accepted, rejected, flag
+    return code

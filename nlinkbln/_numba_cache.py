@@ -140,3 +140,67 @@ def announce_compilation() -> Callable[[], None]:
             pass
 
     return done
+
+
+class _HoldSigint:
+    """Hold Ctrl-C while numba compiles or loads a kernel (numba's compiler lock is held), then
+    deliver it (``numba:compiler_lock`` events, numba's public event API).
+
+    A KeyboardInterrupt inside numba's compiler is lost (raised in a callback LLVM calls through
+    ctypes, which swallows it: a 200 s run went on to completion) or leaves the kernel half-built
+    (a later call fails with "no compiled object yet"). Held here, it is delivered when the lock is
+    released, the kernel whole. Only in the main thread, where Python takes signals.
+    """
+
+    def __init__(self) -> None:
+        self.depth = 0
+        self.seen = False
+        self.old: Any = None
+
+    def _record(self, signum: int, frame: Any) -> None:
+        self.seen = True
+
+    def notify(self, event: Any) -> None:
+        import signal
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            return
+        if event.is_start:
+            if self.depth == 0:
+                try:
+                    self.old = signal.signal(signal.SIGINT, self._record)
+                except ValueError:  # pragma: no cover - not the main interpreter
+                    self.old = None
+            self.depth += 1
+            return
+        self.depth = max(self.depth - 1, 0)
+        if self.depth or self.old is None:
+            return
+        old, self.old = self.old, None
+        signal.signal(signal.SIGINT, old)
+        if self.seen:
+            self.seen = False
+            if callable(old):
+                old(signal.SIGINT, None)  # Python's handler: KeyboardInterrupt, now the kernel is whole
+            else:
+                signal.raise_signal(signal.SIGINT)
+
+
+_HOLD = _HoldSigint()
+
+
+def hold_sigint_while_compiling() -> None:
+    """Install :class:`_HoldSigint` (once per process)."""
+    from numba.core import event
+
+    class Hold(event.Listener):
+        def on_start(self, e: Any) -> None:
+            _HOLD.notify(e)
+
+        def on_end(self, e: Any) -> None:
+            _HOLD.notify(e)
+
+    if not getattr(_HOLD, "installed", False):
+        event.register("numba:compiler_lock", Hold())
+        _HOLD.installed = True  # type: ignore[attr-defined]

@@ -150,3 +150,33 @@ def test_a_bad_mode_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("NLINKBLN_NATIVE", "yes")
     with pytest.raises(ConfigurationError, match="NLINKBLN_NATIVE='yes'; expected auto, 1"):
         _native.mode()
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["violation", "max-steps", "noise", "step-too-small"],
+)
+def test_the_compiled_adaptive_loop_ends_as_the_python_one(
+    lib: _native.NativeLibrary, monkeypatch: pytest.MonkeyPatch, case: str
+) -> None:
+    """Each way the adaptive loop can end (or land on the noise's hold boundaries) gives the same
+    status, message and samples on both paths."""
+    robot = nb.load_robot("paper-2dof")
+    plant, ctrl = nb.Plant(robot), nb.StateFeedback()
+    kw: dict = dict(duration=0.2, integrator="adaptive", dt=1e-4)
+    if case == "violation":
+        ctrl, kw["stop_on_violation"] = nb.StateFeedback(barrier=nb.Quadratic()), True
+    elif case == "max-steps":
+        kw["max_steps"] = 40
+    elif case == "noise":
+        plant = nb.Plant(robot, disturbance=nb.Disturbance(noise_std=0.5, noise_dt=2e-3))
+    else:  # a bound so tight that every step down to the floor leaves it
+        ctrl, kw["min_step"] = nb.StateFeedback(barrier=nb.LogBarrier(3e-5)), 1e-7
+    a = _run(monkeypatch, False, plant, ctrl, **kw)
+    b = _run(monkeypatch, True, plant, ctrl, **kw)
+    want = {"violation": "constraint_violated", "max-steps": "max_steps_reached", "noise": "completed"}
+    assert a.status == want.get(case, a.status) and a.message == b.message
+    if case == "step-too-small":
+        assert a.status in ("step_too_small", "constraint_violated"), a.message
+    _same(a, b)
+    assert (a.steps, a.rejected_steps) == (b.steps, b.rejected_steps)
