@@ -265,6 +265,12 @@ def test_prismatic_urdf_defaults(tmp_path: Path, capsys: pytest.CaptureFixture[s
         assert r.status == "completed" and not r.violated(), kind
 
 
+def _sigint_default() -> None:
+    """In the child: Ctrl-C as a terminal delivers it, even when the tests run as a background job
+    (which inherits SIGINT ignored, and Python then installs no KeyboardInterrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_sigint_leaves_a_loadable_result(tmp_path: Path) -> None:
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -273,6 +279,7 @@ def test_sigint_leaves_a_loadable_result(tmp_path: Path) -> None:
         stderr=subprocess.PIPE,
         stdout=subprocess.DEVNULL,
         env=env,
+        preexec_fn=_sigint_default,
     )
     assert proc.stderr is not None
     line = proc.stderr.readline().decode()  # printed just before the run starts

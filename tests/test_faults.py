@@ -141,12 +141,18 @@ def test_json_never_holds_nan(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "s.json").read_text()) == {"max_abs_tau": [None, 1.0], "x": None}
 
 
+def _sigint_default() -> None:
+    """In the child: Ctrl-C as a terminal delivers it, even when the tests run as a background job
+    (which inherits SIGINT ignored, and Python then installs no KeyboardInterrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("delay", [0.15, 0.6, 3.0])
 def test_ctrl_c_at_any_moment_exits_130_without_a_traceback(tmp_path: Path, delay: float) -> None:
     """In the imports it printed a traceback; later trimesh swallowed it and the run completed (exit 0)."""
     out = tmp_path / "run"
     proc = subprocess.Popen([NLINKBLN, "simulate", "--duration", "200", "--out", str(out), "--no-plots"],
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)  # fmt: skip
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
