@@ -403,15 +403,9 @@ class Loop:
                     f"use a smaller dt than {dt:g} s or the adaptive integrator"
                 )
             elif flag & OUT:
-                joint, ratio = self._worst_joint(self.aux_e1, self.rec_bounds)
-                status = "constraint_violated"
-                message = f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s"
+                status, message = "constraint_violated", self._violation_message(t)
             elif flag & NONF:
-                status = "diverged"
-                message = (
-                    f"the state diverged (non-finite, |q| > {DIVERGENCE_Q:g} or |dq| > {K.DIVERGENCE_DQ:g}) "
-                    f"at t = {t:.6g} s"
-                )
+                status, message = "diverged", self._diverged_message(t)
         except KeyboardInterrupt:
             return self._interrupted(self.t_reached if self.native_rk4 is not None else t, rec)
         if progress is not None:
@@ -524,44 +518,52 @@ class Loop:
             return "completed", t, ""
         if code == N.DP_MAX_STEPS:
             rec.add_final(t, work)
-            return (
-                "max_steps_reached",
-                t,
-                (
-                    f"after {max_steps} steps the run reached only t = {t:.6g} s (mean step "
-                    f"{t / max(self.accepted, 1):.3g} s); the step is limited by {self._component_joint(comp)}: "
-                    "raise rtol/atol or look at that joint's gains, limits and inertia"
-                ),
-            )
+            return self._ending_max_steps(t, max_steps, comp)
         if code == N.DP_VIOLATED_STEP:
-            joint, ratio = self._worst_joint(self.aux_e1, self.rec_bounds)
-            return (
-                "constraint_violated",
-                t,
-                f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s",
-            )
+            return "constraint_violated", t, self._violation_message(t)
         if code == N.DP_FLOOR:
             rec.add_final(t, work)
             return "step_too_small", t, f"at t = {t:.6g} s {self._floor_reason(flag, hmin)}"
         if code == N.DP_DIVERGED:
-            return (
-                "diverged",
-                t,
-                (
-                    f"the state diverged (non-finite, |q| > {DIVERGENCE_Q:g} or |dq| > {K.DIVERGENCE_DQ:g}) "
-                    f"at t = {t:.6g} s"
-                ),
-            )
+            return "diverged", t, self._diverged_message(t)
         if code == N.DP_VIOLATED_RECORD:
-            t_hit = rec.t[rec.k - 1]
-            e1_, ka_, kb_ = self._last_e1_bounds(rec)
-            joint, ratio = self._worst_joint(e1_, (ka_, kb_))
-            return (
-                "constraint_violated",
-                t_hit,
-                f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t_hit:.6g} s",
-            )
+            return self._ending_violated_record(rec)
         rec.add_final(t, work)  # DP_TOO_SMALL
+        return self._ending_too_small(t, hmin, rtol, atol, comp)
+
+    # ------------------------------------------------------- how a run ended (every loop's words)
+    def _violation_message(self, t: float) -> str:
+        """The accepted state at t has e1 at or past its bound (the worst joint of the record row)."""
+        joint, ratio = self._worst_joint(self.aux_e1, self.rec_bounds)
+        return f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s"
+
+    def _ending_violated_record(self, rec: Recorder) -> tuple[str, float, str]:
+        """The last record (a step's or an interpolated one) has e1 at or past its bound."""
+        t_hit = float(rec.t[rec.k - 1])
+        e1_, ka_, kb_ = self._last_e1_bounds(rec)
+        joint, ratio = self._worst_joint(e1_, (ka_, kb_))
+        return (
+            "constraint_violated",
+            t_hit,
+            f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t_hit:.6g} s",
+        )
+
+    @staticmethod
+    def _diverged_message(t: float) -> str:
+        return f"the state diverged (non-finite, |q| > {DIVERGENCE_Q:g} or |dq| > {K.DIVERGENCE_DQ:g}) at t = {t:.6g} s"
+
+    def _ending_max_steps(self, t: float, max_steps: int, comp: int) -> tuple[str, float, str]:
+        return (
+            "max_steps_reached",
+            t,
+            (
+                f"after {max_steps} steps the run reached only t = {t:.6g} s (mean step "
+                f"{t / max(self.accepted, 1):.3g} s); the step is limited by {self._component_joint(comp)}: "
+                "raise rtol/atol or look at that joint's gains, limits and inertia"
+            ),
+        )
+
+    def _ending_too_small(self, t: float, hmin: float, rtol: float, atol: float, comp: int) -> tuple[str, float, str]:
         return (
             "step_too_small",
             t,
@@ -666,15 +668,7 @@ class Loop:
             while t < duration * (1 - 1e-12):
                 if self.accepted + self.rejected >= max_steps:
                     rec.add_final(t, work)
-                    return (
-                        "max_steps_reached",
-                        t,
-                        (
-                            f"after {max_steps} steps the run reached only t = {t:.6g} s (mean step "
-                            f"{t / max(self.accepted, 1):.3g} s); the step is limited by {self._component_joint(comp)}: "
-                            "raise rtol/atol or look at that joint's gains, limits and inertia"
-                        ),
-                    )
+                    return self._ending_max_steps(t, max_steps, comp)
                 t_break = duration
                 if noise:
                     t_break = min(t_break, (math.floor(t / noise + 1e-9) + 1) * noise)
@@ -705,12 +699,7 @@ class Loop:
                             t = t_break if landing else t + h
                             self.accepted += 1
                             rec.add(t, work)
-                            joint, ratio = self._worst_joint(self.aux_e1, self.rec_bounds)
-                            return (
-                                "constraint_violated",
-                                t,
-                                f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s",
-                            )
+                            return "constraint_violated", t, self._violation_message(t)
                     self.rejected += 1
                     last_reject = True
                     if at_floor:
@@ -728,14 +717,7 @@ class Loop:
                     self.accepted += 1
                     if flag & NONF:
                         rec.add(t, work, finite_only=True)
-                        return (
-                            "diverged",
-                            t,
-                            (
-                                f"the state diverged (non-finite, |q| > {DIVERGENCE_Q:g} or |dq| > {K.DIVERGENCE_DQ:g}) "
-                                f"at t = {t:.6g} s"
-                            ),
-                        )
+                        return "diverged", t, self._diverged_message(t)
                     if noise and landing and abs(t / noise - round(t / noise)) < 1e-9:
                         # a new noise sample starts here: stage 0 again (first-same-as-last would
                         # carry the last sample's slope into the new interval)
@@ -749,14 +731,7 @@ class Loop:
                         k_rec += 1
                         t_rec = k_rec * record_dt
                         if (f_rec & OUT and self.controller.constrained) or self._violated_unconstrained(rec):
-                            t_hit = rec.t[rec.k - 1]
-                            e1_, ka_, kb_ = self._last_e1_bounds(rec)
-                            joint, ratio = self._worst_joint(e1_, (ka_, kb_))
-                            return (
-                                "constraint_violated",
-                                t_hit,
-                                (f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t_hit:.6g} s"),
-                            )
+                            return self._ending_violated_record(rec)
                     # Hairer's DOPRI5 PI controller: growth in [0.2, 10], none right after a rejection
                     q = max(0.1, min(5.0, err**0.17 / err_old**0.04 / 0.9))
                     growth = min(1.0, 1.0 / q) if last_reject else 1.0 / q
@@ -772,15 +747,7 @@ class Loop:
                     h_new = h * max(0.2, 0.9 / err**0.17)
                     if h_new < hmin:
                         rec.add_final(t, work)
-                        return (
-                            "step_too_small",
-                            t,
-                            (
-                                f"at t = {t:.6g} s the error estimate needs a step below {hmin:g} s; it is largest in "
-                                f"{self._component_joint(comp)}: raise rtol/atol ({rtol:g}/{atol:g}) or look at that "
-                                "joint's gains and limits"
-                            ),
-                        )
+                        return self._ending_too_small(t, hmin, rtol, atol, comp)
                     h = h_new
             rec.add_final(t, work)
         except KeyboardInterrupt:
