@@ -45,11 +45,12 @@ class Recorder:
         self.blocks = controller.weight_blocks(n)
         self.time_varying = bool(getattr(controller.barrier, "time_varying", False))
         self.wn = np.zeros((m, len(self.blocks)))
-        from ._native_stage import block_norms
+        from ._native_stage import record_row
 
         #: the blocks' (start, stop) in z, for the compiled norms
         self.block_bounds = np.array([[sl.start, sl.stop] for _, sl in self.blocks], dtype=np.int64).reshape(-1, 2)
-        self._norms = entry_point(block_norms, (self.y[0], 0, self.block_bounds, self.wn[0]))
+        rows = (0, 0.0, np.zeros(2 * n + nz), np.zeros((len(K.OUTPUTS), n)), n, False)
+        self._row = entry_point(record_row, (*rows, self.t, self.y, self.out, self.wn, self.block_bounds))
 
     def add_final(self, t: float, work: K.Workspace) -> None:
         """Record the state a run ends on, unless its time is recorded already (t stays increasing)."""
@@ -57,15 +58,12 @@ class Recorder:
             self.add(t, work, finite_only=True)
 
     def add(self, t: float, work: K.Workspace, *, finite_only: bool = False) -> None:
-        k, n = self.k, self.n
-        y0 = work.y0
-        if finite_only and not (np.all(np.isfinite(y0[: 2 * n])) and np.all(np.isfinite(work.rec))):
-            return  # a diverged run keeps its finite samples only: no NaN in a result
-        self.t[k] = t
-        self.y[k] = y0[: 2 * n]
-        self.out[k] = work.rec
-        self._norms(y0, 2 * n, self.block_bounds, self.wn[k])
-        self.k += 1
+        """Record the workspace's state and outputs at t (with ``finite_only``, only if finite: a
+        diverged run keeps its finite samples only, no NaN in a result)."""
+        if self._row(
+            self.k, t, work.y0, work.rec, self.n, finite_only, self.t, self.y, self.out, self.wn, self.block_bounds
+        ):
+            self.k += 1
 
     def result(self, **kw: Any) -> SimulationResult:
         m, n = self.k, self.n
@@ -532,21 +530,18 @@ class Loop:
         return self._ending_too_small(t, hmin, rtol, atol, comp)
 
     # ------------------------------------------------------- how a run ended (every loop's words)
-    def _violation_message(self, t: float) -> str:
-        """The accepted state at t has e1 at or past its bound (the worst joint of the record row)."""
-        joint, ratio = self._worst_joint(self.aux_e1, self.rec_bounds)
+    def _violation_message(self, t: float, e1: np.ndarray | None = None, bounds: Any = None) -> str:
+        """e1 at or past its bound at t: by default the accepted state's (the record row's)."""
+        if e1 is None:
+            e1, bounds = self.aux_e1, self.rec_bounds
+        joint, ratio = self._worst_joint(e1, bounds)
         return f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t:.6g} s"
 
     def _ending_violated_record(self, rec: Recorder) -> tuple[str, float, str]:
         """The last record (a step's or an interpolated one) has e1 at or past its bound."""
         t_hit = float(rec.t[rec.k - 1])
         e1_, ka_, kb_ = self._last_e1_bounds(rec)
-        joint, ratio = self._worst_joint(e1_, (ka_, kb_))
-        return (
-            "constraint_violated",
-            t_hit,
-            f"|e1| reached the bound on joint {joint!r} ({ratio:.4g} b) at t = {t_hit:.6g} s",
-        )
+        return "constraint_violated", t_hit, self._violation_message(t_hit, e1_, (ka_, kb_))
 
     @staticmethod
     def _diverged_message(t: float) -> str:
@@ -584,21 +579,6 @@ class Loop:
                 "driven into the bound; raise b, the gains or the effort limits, or slow the reference"
             )
         return f"every step down to {hmin:g} s overflows (non-finite): the closed loop is unstable"
-
-    def _native_dp(self) -> Callable[[float, float, int, np.ndarray], int] | None:
-        """``steps(t, h, bad, ddq) -> code``: stages 1-6 of a Dormand-Prince step in one compiled
-        call (:func:`nlinkbln._native_stage.dp_stages`), or None (the Python stages)."""
-        if self.native_rk4 is None:
-            return None
-        from ._native_stage import dp_stages
-
-        args = self.native_rk4[:-1]
-        call = entry_point(dp_stages, (0.0, self.dt, 0, *args, self.native_rk4[-1]))
-
-        def steps(t: float, h: float, bad: int, ddq: np.ndarray) -> int:
-            return call(t, h, bad, *args, ddq)
-
-        return steps
 
     def _dense(self, h: float) -> np.ndarray:
         """Hairer's continuous extension of the step just taken (before it is accepted): the five
@@ -648,7 +628,6 @@ class Loop:
         bad_flags = NONF | (OUT if self.controller.constrained else 0)
         noise = self.noise_dt
         error, accept = K.dp_error, K.dp_accept
-        steps = self._native_dp()
         t = 0.0
         h = min(self.dt, hmax)
         flag, ddq0 = stage(0, 0.0, h, np.zeros(self.n))
@@ -677,19 +656,13 @@ class Loop:
                 if landing:
                     h = t_break - t
                 fail = 0
-                if steps is not None:  # the six stages in one compiled call
-                    ddq = ddq0.copy()
-                    code = steps(t, h, bad_flags, ddq)
-                    if code:
-                        fail, flag = code >> 4, code & 15
-                else:
-                    ddq = ddq0
-                    for s in range(1, 7):
-                        f, ddq = stage(s, t, h, ddq)
-                        if f & bad_flags:
-                            fail = s
-                            flag = f
-                            break
+                ddq = ddq0
+                for s in range(1, 7):
+                    f, ddq = stage(s, t, h, ddq)
+                    if f & bad_flags:
+                        fail = s
+                        flag = f
+                        break
                 if fail:
                     at_floor = h <= hmin * 1.000001
                     if fail == 6 and at_floor and not (flag & NONF):

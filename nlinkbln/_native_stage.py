@@ -29,7 +29,8 @@ from .controllers.model_based import ModelLawType, PDLawType, model_finish, mode
 from .controllers.rbf_blf import RBFLawType, rbf_stage
 
 __all__ = [
-    "TERMS", "dense_coefficients", "dp_run", "dp_stages", "interpolate", "native_kernels", "native_stage", "rk4_run",
+    "TERMS", "dense_coefficients", "dp_run", "dp_stages", "interpolate", "native_kernels", "native_stage",
+    "record_row", "rk4_run",
 ]  # fmt: skip
 
 #: a controller's ``terms`` as the kernel's code
@@ -123,9 +124,11 @@ IO_J, IO_RESUME, IO_K, IO_FLAG, IO_FAILED, IO_RECORDED = 0, 1, 2, 3, 4, 5
 
 
 @njit(cache=True, inline="always")
-def _record(k, t, y0, wrec, n, finite_only, rt, ry, rout, rwn, blocks):
-    """Row k of the recorder (what :meth:`nlinkbln._loop.Recorder.add` writes); False when
-    ``finite_only`` and the state or outputs are not finite (a diverged run keeps finite rows)."""
+def record_row(k, t, y0, wrec, n, finite_only, rt, ry, rout, rwn, blocks):
+    """Row k of the recorder's arrays (time ``rt``, state ``ry``, outputs ``rout``, weight norms
+    ``rwn`` over z's ``blocks``) from the state ``y0`` and the law's outputs ``wrec``; False (and
+    nothing written) when ``finite_only`` and those are not finite: a diverged run keeps finite
+    rows. :class:`nlinkbln._loop.Recorder` and both compiled loops write their rows with it."""
     if finite_only:
         for i in range(2 * n):
             if not math.isfinite(y0[i]):
@@ -147,7 +150,7 @@ def _record(k, t, y0, wrec, n, finite_only, rt, ry, rout, rwn, blocks):
 @njit(cache=True)
 def block_norms(y, start, blocks, out):
     """out[b] = the 2-norm of y[start + blocks[b, 0] : start + blocks[b, 1]] (the weight norms a
-    record holds; summed in order, so the compiled and the Python recorder agree to the bit)."""
+    record holds)."""
     for b in range(blocks.shape[0]):
         acc = 0.0
         for i in range(start + blocks[b, 0], start + blocks[b, 1]):
@@ -190,7 +193,7 @@ def rk4_run(io, nsteps, record_every, report, dt, h_last, duration, fatal, stop_
             recorded = j % record_every == 0 or j == nsteps or (flag & fatal) != 0
             io[IO_RECORDED] = 1 if recorded else 0
             if recorded:
-                if _record(k, t, y0, wrec, n, (flag & NONFINITE) != 0, rt, ry, rout, rwn, blocks):
+                if record_row(k, t, y0, wrec, n, (flag & NONFINITE) != 0, rt, ry, rout, rwn, blocks):
                     k += 1
                 if stop_unconstrained and k > 0 and _outside(rout[k - 1, e1r], rout[k - 1, kar], rout[k - 1, kbr], n):
                     flag |= OUTSIDE_BARRIER
@@ -310,7 +313,7 @@ def dp_run(fs, io, duration, record_dt, hmax, rtol, atol, hmin, max_steps, noise
                     dp_accept(wrec)
                     t = t_break if landing else t + h
                     accepted += 1
-                    if _record(kk, t, y0, wout, n, False, rt, ry, rout, rwn, blocks):
+                    if record_row(kk, t, y0, wout, n, False, rt, ry, rout, rwn, blocks):
                         kk += 1
                     code = DP_VIOLATED_STEP
                     break
@@ -333,7 +336,7 @@ def dp_run(fs, io, duration, record_dt, hmax, rtol, atol, hmin, max_steps, noise
                 ddq0[i] = ddq[i]
             accepted += 1
             if (flag & NONFINITE) != 0:
-                if _record(kk, t, y0, wout, n, True, rt, ry, rout, rwn, blocks):
+                if record_row(kk, t, y0, wout, n, True, rt, ry, rout, rwn, blocks):
                     kk += 1
                 code = DP_DIVERGED
                 break
@@ -345,7 +348,7 @@ def dp_run(fs, io, duration, record_dt, hmax, rtol, atol, hmin, max_steps, noise
             while t_rec <= t * (1 + 1e-12) and t_rec <= duration * (1 + 1e-12):
                 f_rec = 0
                 if abs(t_rec - t) <= 1e-12 * max(1.0, t):  # on the step: its own state
-                    if _record(kk, t, y0, wout, n, False, rt, ry, rout, rwn, blocks):
+                    if record_row(kk, t, y0, wout, n, False, rt, ry, rout, rwn, blocks):
                         kk += 1
                 else:  # between steps: the law at the continuous extension's state
                     th = (t_rec - t_old) / (t - t_old)
@@ -360,7 +363,7 @@ def dp_run(fs, io, duration, record_dt, hmax, rtol, atol, hmin, max_steps, noise
                         scratch[i] = 0.0
                     f_rec = native_stage(0, t_rec, 0.0, sys, law, scratch, terms, fns, plant, nominal, qp, dq, acc,
                                          u, R, C, scratch)  # fmt: skip
-                    if _record(kk, t_rec, y0, wout, n, True, rt, ry, rout, rwn, blocks):
+                    if record_row(kk, t_rec, y0, wout, n, True, rt, ry, rout, rwn, blocks):
                         kk += 1
                     for j in range(y0.shape[0]):
                         y0[j] = keep_y[j]

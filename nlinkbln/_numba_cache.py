@@ -156,6 +156,7 @@ class _HoldSigint:
         self.depth = 0
         self.seen = False
         self.old: Any = None
+        self.installed = False  # the listener is registered with numba
 
     def _record(self, signum: int, frame: Any) -> None:
         self.seen = True
@@ -201,6 +202,6 @@ def hold_sigint_while_compiling() -> None:
         def on_end(self, e: Any) -> None:
             _HOLD.notify(e)
 
-    if not getattr(_HOLD, "installed", False):
+    if not _HOLD.installed:
         event.register("numba:compiler_lock", Hold())
-        _HOLD.installed = True  # type: ignore[attr-defined]
+        _HOLD.installed = True

@@ -60,7 +60,7 @@ def run_bench(
     from .experiment import Experiment
     from .simulate import RK4_STABILITY, simulate
 
-    native = _native.mode() != "0" and _native.library() is not None
+    native = _native.library() is not None
     folder = Path(tempfile.mkdtemp(prefix="nlinkbln-bench-"))
     chain_cases = []
     for k in CHAIN_LENGTHS if chains else ():
@@ -93,15 +93,16 @@ def run_bench(
                     )
                 times[path].append(1e6 * r.wall_seconds / max(r.steps, 1))
         med = {p: statistics.median(t) for p, t in times.items()}
-        best = med.get("native", med["python"])
+        faster = "native" if "native" in med else "python"
+        best = med[faster]
         aba = _us_per_aba(plant.true_robot, repeats)
         row = {
             "robot": Path(spec).stem if spec.endswith(".urdf") else spec,
             "controller": kind,
             "n": robot.n,
-            "path": "native" if "native" in med else "python",
+            "path": faster,
             "us_per_step": round(best, 3),
-            "us_per_step_min": round(min(times["native" if "native" in med else "python"]), 3),
+            "us_per_step_min": round(min(times[faster]), 3),
             "realtime_factor": round(h / (best * 1e-6), 2),
             "dt": h,
             "us_per_step_python": round(med["python"], 3),

@@ -587,7 +587,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     stages = {r.versions.get("stages", "python") for r in rep.results.values()}
     if stages != {"native"} and _native.mode() != "0":
         print(
-            f"(the runs took the {_native_status()}: `nlinkbln native` builds it once, in about 2.5 minutes, "
+            f"(the runs took the {_native.status()}: `nlinkbln native` builds it once, in about 2.5 minutes, "
             "and halves this time with the same numbers)"
         )
     if args.strict and not rep.all_claims_hold:
@@ -638,6 +638,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     """``nlinkbln bench``."""
+    from . import _native
     from .bench import run_bench
 
     out: dict[str, Any] = {}
@@ -660,7 +661,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
                     "; native: the compiled shim's path, alternated with the Python one in the same run, its ratio to "
                     "it, and its us per step over one ABA call timed in C++"
                     if native
-                    else f"; {_native_status()}"
+                    else f"; {_native.status()}"
                 )
                 + "; realtime x: of the faster path)\n"
             )
@@ -865,12 +866,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         f"wrote {args.out}/points.csv"
     )
     return 0
-
-
-def _native_status() -> str:
-    from . import _native
-
-    return _native.status()
 
 
 def cmd_native(args: argparse.Namespace) -> int:

@@ -159,14 +159,6 @@ def build(*, quiet: bool = False) -> Path:
 class NativeLibrary:
     """The loaded shim: its ctypes functions and the C addresses the kernels call."""
 
-    def aba_seconds(self, handle: int, q: np.ndarray, v: np.ndarray, tau: np.ndarray, repeats: int) -> float:
-        """Seconds per call of the shim's ABA at (q, v, tau), timed over ``repeats`` calls in C++."""
-        out = np.zeros(v.shape[0])
-        q, v, tau = (np.ascontiguousarray(a, dtype=np.float64) for a in (q, v, tau))
-        return float(
-            self.lib.nb_aba_seconds(handle, q.ctypes.data, v.ctypes.data, tau.ctypes.data, out.ctypes.data, repeats)
-        )
-
     def __init__(self, path: Path) -> None:
         lib = self.lib = ctypes.CDLL(str(path))
         if lib.nb_abi() != 1:
@@ -180,6 +172,14 @@ class NativeLibrary:
         self.path = path
         #: int64 addresses of nb_aba, nb_rnea, nb_coriolis, nb_gravity (the kernels' ``fns``)
         self.addresses = np.array([ctypes.cast(getattr(lib, f), ctypes.c_void_p).value for f in FUNCTIONS], np.int64)
+
+    def aba_seconds(self, handle: int, q: np.ndarray, v: np.ndarray, tau: np.ndarray, repeats: int) -> float:
+        """Seconds per call of the shim's ABA at (q, v, tau), timed over ``repeats`` calls in C++."""
+        out = np.zeros(v.shape[0])
+        q, v, tau = (np.ascontiguousarray(a, dtype=np.float64) for a in (q, v, tau))
+        return float(
+            self.lib.nb_aba_seconds(handle, q.ctypes.data, v.ctypes.data, tau.ctypes.data, out.ctypes.data, repeats)
+        )
 
 
 _LIB: list[Any] = []  # [NativeLibrary or None] once decided in this process
@@ -242,8 +242,7 @@ def _agrees(lib: NativeLibrary, h: int, model: Any) -> bool:
     data = model.createData()
     rng = np.random.default_rng(12345)
     for _ in range(3):
-        q = pin.neutral(model) + 0.0
-        q = pin.integrate(model, q, rng.normal(size=model.nv))
+        q = pin.integrate(model, pin.neutral(model), rng.normal(size=model.nv))
         v, tau = rng.normal(size=model.nv), rng.normal(size=model.nv)
         want = pin.aba(model, data, q, v, tau)
         got = np.zeros(model.nv)
