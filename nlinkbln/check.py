@@ -154,6 +154,35 @@ class CheckTable(list):
         return pd.DataFrame([{**dataclasses.asdict(r), "passed": r.passed} for r in self])
 
 
+def configured(
+    config: dict,
+    robot: str,
+    lock: Sequence[str] = (),
+    unlock: Sequence[str] = (),
+    chain: str = "",
+    package_dirs: Sequence[str] = (),
+    xacro_args: Sequence[str] = (),
+) -> Any:
+    """The experiment ``check --config`` runs on ``robot``: ``config`` (a plain dict) with the files'
+    settings, on ``robot`` when that is not the config's (its design re-derived), ``lock`` and
+    ``unlock`` applied to its locks, then ``chain``; every setting the config gave kept.
+
+    Raises:
+        NlinkblnError: A setting cannot apply to ``robot`` (one line).
+    """
+    from .experiment import Experiment
+
+    exp = Experiment.from_plain(config)
+    files = {k: tuple(v) for k, v in (("package_dirs", package_dirs), ("xacro_args", xacro_args)) if v}
+    if files:  # before the robot: they choose its files
+        exp = exp.with_settings(files)
+    if robot != exp.robot:  # the chain names the checked robot's links
+        exp, _ = exp.with_robot(robot, chain=chain or None)
+        chain = ""
+    exp = exp.with_lock_flags(tuple(lock), tuple(unlock))
+    return exp.with_chain(chain) if chain else exp
+
+
 def check_one(
     robot: str,
     controller: str,
@@ -185,14 +214,7 @@ def check_one(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             if config is not None:
-                exp = Experiment.from_plain(config)
-                files = {k: tuple(v) for k, v in (("package_dirs", package_dirs), ("xacro_args", xacro_args)) if v}
-                if files:  # before the robot: they choose its files
-                    exp = exp.with_settings(files)
-                if robot != exp.robot:  # the chain names the checked robot's links
-                    exp, _ = exp.with_robot(robot, chain=chain or None)
-                elif chain:
-                    exp = exp.with_chain(chain)
+                exp = configured(config, robot, lock, unlock, chain, package_dirs, xacro_args)
                 exp = exp.with_controller_kind(controller)
             else:
                 exp = Experiment.for_robot(

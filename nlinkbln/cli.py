@@ -573,14 +573,7 @@ def _experiment(args: argparse.Namespace) -> Any:
         exp = Experiment.from_toml(_read_text(args.config, "config file"), where=str(args.config))
         if args.robot is not None and args.robot != exp.robot:
             exp, _ = exp.with_robot(args.robot)
-        if args.lock is not None or args.unlock is not None:
-            import fnmatch
-
-            locked = exp.locked_joints
-            names = list(locked) if isinstance(locked, dict) else list(locked)
-            free = [p.strip() for u in args.unlock or () for p in u.split(",") if p.strip()]
-            names = [j for j in names if not any(fnmatch.fnmatchcase(j, p) for p in free)] + list(args.lock or ())
-            exp = exp.with_locked_joints(tuple(dict.fromkeys(names)))
+        exp = exp.with_lock_flags(tuple(args.lock or ()), tuple(args.unlock or ()))
         if args.chain is not None:
             exp = exp.with_chain(args.chain)
         files = {k: v for k, v in _files(args).items() if v}
@@ -950,8 +943,13 @@ def _say_chains(specs: list[str], args: argparse.Namespace, config: dict | None)
 
     for spec in specs:
         if config is not None:
-            locked = config.get("locked_joints") or () if spec == config.get("robot") else None
-            robot = load_robot(spec, locked_joints=locked, chain=args.chain, **_files(args))
+            from .check import configured
+
+            files = _files(args)
+            robot = configured(
+                config, spec, tuple(args.lock or ()), tuple(args.unlock or ()), args.chain, files["package_dirs"],
+                files["xacro_args"],
+            ).load_robot()  # fmt: skip
         else:
             robot = load_robot(
                 spec, also_locked=tuple(args.lock or ()), unlocked=tuple(args.unlock or ()), chain=args.chain,
@@ -970,10 +968,6 @@ def cmd_check(args: argparse.Namespace) -> int:
 
         _input_file(args.config, "config file")
         config = Experiment.from_toml(_read_text(args.config, "config file"), where=str(args.config)).to_plain()
-        if args.lock or args.unlock:
-            raise ConfigurationError(
-                "--lock and --unlock go with a robot's defaults; with --config set locked_joints there"
-            )
     specs = list(args.specs) + ([a for a in ARMS if a not in args.specs] if args.all else [])
     if not specs and config is not None:
         specs = [config["robot"]]

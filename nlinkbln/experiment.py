@@ -12,7 +12,7 @@ import json
 import math
 import os
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -518,6 +518,20 @@ class Experiment:
         """Other locked joints (names, or name -> position; given): the design for the robot with
         them, every other given setting kept."""
         return self._with(dataclasses.replace(self, locked_joints=locked), ["locked_joints"])
+
+    def with_lock_flags(self, lock: Sequence[str] = (), unlock: Sequence[str] = ()) -> Experiment:
+        """This experiment's locks with ``lock`` added and ``unlock`` taken out (names, comma lists,
+        glob patterns: ``--lock``/``--unlock`` on ``--config``; a table of positions keeps them;
+        given), the design re-derived for them, every other given setting kept.
+
+        Raises:
+            RobotModelError: A name or pattern matches no moving joint (one line naming those that exist).
+        """
+        if not lock and not unlock:
+            return self
+        from .robot import edited_locks
+
+        return self.with_locked_joints(edited_locks(self.load_robot(), self.locked_joints, lock, unlock))
 
     def with_gains(self, *, k1: Any = None, k2: Any = None) -> Experiment:
         """Override the controller's gains (``--k1``, ``--k2``): the fields its class declares as

@@ -946,6 +946,8 @@ def _requested_locks(
         free = set(unlocked) | {m for m, (leader, _, _) in report.mimic.items() if leader in set(unlocked)}
         auto = tuple(j for j in report.grippers if j not in free)
         locked_joints = auto
+    elif unlocked and isinstance(locked_joints, Mapping):  # a table keeps the positions of the others
+        locked_joints = {j: v for j, v in locked_joints.items() if j not in set(unlocked)}
     elif unlocked:
         locked_joints = [j for j in locked_joints if j not in set(unlocked)]
     if also_locked:
@@ -955,6 +957,22 @@ def _requested_locks(
         else:
             locked_joints = [*locked_joints, *(j for j in also_locked if j not in locked_joints)]
     return locked_joints, auto, path, moving
+
+
+def edited_locks(robot: RobotModel, locked_joints: Any, lock: Sequence[str] = (), unlock: Sequence[str] = ()) -> Any:
+    """``locked_joints`` (names, patterns, or a table name -> position) of ``robot``'s URDF with
+    ``lock`` added and ``unlock`` taken out (names, comma lists, glob patterns; what ``--lock`` and
+    ``--unlock`` do on a configuration's locks). A table keeps its positions; an added joint locks at
+    its nominal pose.
+
+    Raises:
+        RobotModelError: A name or pattern matches no moving joint, or an unlocked joint is a
+            mimic follower (one line naming the joints that exist).
+    """
+    if robot.report is None:
+        raise RobotModelError(f"{robot.source}: no URDF report to edit its locks with; set locked_joints instead")
+    locks, _, _, _ = _requested_locks(robot.report, locked_joints, tuple(unlock), tuple(lock), None)
+    return dict(locks) if isinstance(locks, Mapping) else tuple(locks)
 
 
 # ------------------------------------------------------------ chains and names

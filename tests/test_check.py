@@ -129,3 +129,29 @@ def test_the_joint_limits_mode_judges_tracking_by_b_and_names_e1_over_k() -> Non
     assert row.max_e1_over_b == pytest.approx(float(np.abs(result.e1).max()) / b, rel=1e-9)
     assert row.max_e1_over_k == pytest.approx(float(result.bound_ratio().max()), rel=1e-9)
     assert row.max_e1_over_k < 0.005 / 3.0 * row.max_e1_over_b  # k > 3 rad on the paper arm, b = 5 mm
+
+
+def test_check_config_takes_lock_and_unlock_as_simulate_does(tmp_path: Path) -> None:
+    """--lock/--unlock on --config: check refused them; simulate turned a table of locked positions
+    into names (the positions lost) and matched --unlock only against names. Both now edit the
+    config's locks through one function: added joints lock, unlocked ones move, a table keeps its
+    positions, and check runs the experiment simulate runs."""
+    from nlinkbln.check import configured
+    from nlinkbln.cli import _experiment, _parser
+
+    urdf = tmp_path / "c.urdf"
+    urdf.write_text(serial_chain_urdf(4))
+    base = nb.Experiment.for_robot(str(urdf), controller="pd").with_locked_joints({"j4": 0.3})
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(base.to_toml())
+    exp = configured(base.to_plain(), str(urdf), lock=("j2",), unlock=("j4",))
+    assert exp.locked_joints == {"j2": None} and exp.load_robot().n == 3
+    kept = configured(base.to_plain(), str(urdf), lock=("j1,j2",))
+    assert kept.locked_joints == {"j4": 0.3, "j1": None, "j2": None}
+    assert kept.load_robot().locked_joints["j4"] == pytest.approx(0.3)
+    args = _parser().parse_args(["simulate", "--config", str(cfg), "--lock", "j1,j2", "--out", str(tmp_path)])
+    assert _experiment(args).locked_joints == kept.locked_joints
+    with pytest.raises(nb.NlinkblnError, match="j9"):
+        configured(base.to_plain(), str(urdf), unlock=("j9",))
+    row = check_one(str(urdf), "pd", 0.2, config=base.to_plain(), lock=("j1",))
+    assert row.n == 2 and row.status == "completed", row.message
