@@ -140,3 +140,61 @@ def test_cache_key_follows_the_code(monkeypatch: pytest.MonkeyPatch) -> None:
     assert cases._case_key(case, 20.0, 1e-4) == a
     monkeypatch.setattr(cases, "source_hash", lambda: "bbbb")
     assert cases._case_key(case, 20.0, 1e-4) != a
+
+
+def test_figures_start_when_their_runs_have_ended(tmp_path: Path) -> None:
+    """Each figure is handed to the pool once, as soon as every run it draws is done, and a figure
+    none of whose runs is in the reproduction is not drawn."""
+    from nlinkbln.paper.figures import FIGURES, FigureTasks
+
+    ids = [c.id for c in P.CASES if c.constrained]  # the unconstrained figures 11-14 have no run here
+    tasks = FigureTasks(tmp_path / "figs", ids)
+    done: set[str] = set()
+    started: dict[int, frozenset[str]] = {}
+    for cid in ids:
+        done.add(cid)
+        for _, (num, out, fmt, dpi) in tasks.ready(frozenset(done)):
+            assert num not in started and (out, fmt, dpi) == (str(tmp_path / "figs"), "png", 200)
+            started[num] = frozenset(done)
+    assert set(started) == {n for n, (_, _, cases) in FIGURES.items() if any(c.constrained for c in cases)}
+    for num, at in started.items():
+        need = {c.id for c in FIGURES[num][2]}
+        assert need <= at  # never before its runs
+        assert not need <= at - {max(need & at, key=ids.index)}  # and no later than its last run
+    assert tasks.ready(frozenset(done)) == []
+    tasks.collect(str(tmp_path / "figs" / "fig06.png"))
+    tasks.collect(None)
+    tasks.collect(str(tmp_path / "figs" / "fig05.png"))
+    assert [p.name for p in tasks.paths] == ["fig05.png", "fig06.png"]
+
+
+def _follow_up(tag: str) -> tuple[str, int]:
+    import os
+
+    return tag, os.getppid()
+
+
+class _After:
+    def __init__(self) -> None:
+        self.seen: list[frozenset[str]] = []
+        self.values: list[tuple[str, int]] = []
+
+    def ready(self, done: frozenset[str]) -> list:  # noqa: ANN001
+        self.seen.append(done)
+        return [(_follow_up, ("both",))] if len(done) == 2 else []
+
+    def collect(self, value: tuple[str, int]) -> None:
+        self.values.append(value)
+
+
+def test_run_cases_runs_follow_up_work_in_its_pool(tmp_path: Path) -> None:
+    """run_cases hands the follow-up tasks ``after`` gives as the runs end to its own workers
+    (children of this process) and returns their values through ``after.collect``."""
+    import os
+
+    cases = [c for c in P.CASES if c.id in ("mb-c-g5", "sf-c-g5")]
+    after = _After()
+    results = P.run_cases(cases, tmp_path, jobs=2, duration=0.01, show_progress=False, after=after)
+    assert set(results) == {"mb-c-g5", "sf-c-g5"} and all(r.status == "completed" for r in results.values())
+    assert [len(d) for d in after.seen] == [1, 2] and after.seen[1] == frozenset(results)
+    assert after.values == [("both", os.getpid())]

@@ -7,12 +7,12 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
-import signal
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .._io import pool_worker_start
 from .._serial import to_plain
 from ..barriers import LogBarrier, Quadratic
 from ..controllers import ModelBased, OutputFeedback, StateFeedback
@@ -206,7 +206,7 @@ _QUEUE: Any = None
 def _init_worker(queue: Any) -> None:
     global _QUEUE
     _QUEUE = queue
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what Ctrl-C stops
+    pool_worker_start()  # the parent decides what Ctrl-C stops; SIGTERM ends the worker
 
 
 def _worker(args: tuple[PaperCase, str, float, float]) -> tuple[str, bool, float]:
@@ -232,8 +232,14 @@ def run_cases(
     duration: float = DURATION,
     dt: float = DT,
     show_progress: bool = True,
+    after: Any = None,
 ) -> dict[str, SimulationResult]:
     """Run the cases in ``jobs`` processes (default: all cores) with a progress bar.
+
+    ``after`` (optional) gives more work to the same pool as the runs end: ``after.ready(done)``,
+    called with the ids of the runs finished so far, returns the tasks ``(function, args)`` that
+    can start now (e.g. the figures whose runs are all there), and ``after.collect(value)`` takes
+    each one's return value. The processes then never wait for the last run, nor start again.
 
     Finished runs are on disk as they finish; Ctrl-C stops the rest and re-raises
     KeyboardInterrupt after saying which runs were kept.
@@ -247,19 +253,27 @@ def run_cases(
     done: list[str] = []
     # the longest (model-based) runs first, so the pool finishes together
     order = sorted(cases, key=lambda c: c.controller != "model-based")
+    results: dict[str, SimulationResult] = {}
     pool = ctx.Pool(jobs, initializer=_init_worker, initargs=(queue,))
     try:
-        pending = pool.imap_unordered(_worker, [(c, str(out), duration, dt) for c in order])
-        remaining = len(order)
-        while remaining:
-            try:
-                cid, reused, _ = pending.next(timeout=0.1)
+        pending = {pool.apply_async(_worker, ((c, str(out), duration, dt),)): True for c in order}
+        while pending:
+            finished = [a for a in pending if a.ready()]
+            if not finished:
+                next(iter(pending)).wait(0.05)  # the oldest; the others are seen at the next look
+            for a in finished:
+                is_case = pending.pop(a)
+                value = a.get()  # a worker's exception is raised here
+                if not is_case:
+                    after.collect(value)
+                    continue
+                cid, reused, _ = value
                 done.append(cid)
-                remaining -= 1
+                results[cid] = SimulationResult.load(out / "runs" / cid / "result.npz")  # while the rest run
                 if reused:
                     bar.update(duration)
-            except mp.TimeoutError:
-                pass
+                for fn, args in after.ready(frozenset(done)) if after is not None else ():
+                    pending[pool.apply_async(fn, args)] = False
             while not queue.empty():
                 bar.update(queue.get_nowait())
         pool.close()
@@ -269,10 +283,13 @@ def run_cases(
         kept = ", ".join(sorted(done)) or "none"
         print(f"interrupted: kept the finished runs ({kept}) in {out / 'runs'}; run again to finish the rest")
         raise
+    except BaseException:
+        pool.terminate()
+        raise
     finally:
         pool.join()
         bar.close()
-    return {c.id: SimulationResult.load(out / "runs" / c.id / "result.npz") for c in cases}
+    return {c.id: results[c.id] for c in cases}
 
 
 def _progress_bar(total: float, enabled: bool) -> Any:

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import multiprocessing as mp
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
+from typing import Any
 
 from .._io import pool_results, save_figure
 from ..exceptions import ConfigurationError
@@ -64,6 +65,55 @@ def _figure_worker(args: tuple[int, str, str, int]) -> str | None:
     num, out, fmt, dpi = args
     path = _draw_figure(_FIG_RESULTS, num, Path(out), fmt, dpi)
     return None if path is None else str(path)
+
+
+_LOADED: dict[str, SimulationResult] = {}
+
+
+def _figure_from_disk(num: int, out: str, fmt: str, dpi: int) -> str | None:
+    """Figure ``num`` from the runs saved under ``out/runs`` (a pool worker's task: each run is
+    read once per worker, whichever figure needs it first)."""
+    runs = Path(out) / "runs"
+    for case in FIGURES[num][2]:
+        path = runs / case.id / "result.npz"
+        if case.id not in _LOADED and path.is_file():
+            _LOADED[case.id] = SimulationResult.load(path)
+    path = _draw_figure(_LOADED, num, Path(out), fmt, dpi)
+    return None if path is None else str(path)
+
+
+class FigureTasks:
+    """The figures as tasks for :func:`nlinkbln.paper.cases.run_cases`'s pool: each figure
+    starts as soon as the runs it draws have ended (``ready``), drawn from their saved results in
+    a worker; ``paths`` are the files written, in the figures' order."""
+
+    def __init__(self, out: Path, case_ids: Iterable[str], *, fmt: str = "png", dpi: int = 200) -> None:
+        if fmt not in ("png", "pdf", "svg"):
+            raise ConfigurationError(f"figure format must be png, pdf or svg, got {fmt!r}")
+        Path(out).mkdir(parents=True, exist_ok=True)
+        ids = set(case_ids)
+        self.out, self.fmt, self.dpi = str(out), fmt, dpi
+        # a figure waits for its cases among those run (one with none of them is not drawn)
+        self._waiting = {n: {c.id for c in FIGURES[n][2]} & ids for n in FIGURES}
+        self._waiting = {n: need for n, need in self._waiting.items() if need}
+        self._written: list[str] = []
+
+    def ready(self, done: frozenset[str]) -> list[tuple[Callable[..., Any], tuple[Any, ...]]]:
+        """The tasks of the figures whose runs are all in ``done`` (each figure once)."""
+        now = [n for n, need in self._waiting.items() if need <= done]
+        for n in now:
+            del self._waiting[n]
+        return [(_figure_from_disk, (n, self.out, self.fmt, self.dpi)) for n in now]
+
+    def collect(self, path: str | None) -> None:
+        """A figure task's return value: the path it wrote (None: nothing to draw)."""
+        if path is not None:
+            self._written.append(path)
+
+    @property
+    def paths(self) -> list[Path]:
+        """The figures written so far, in the order of :data:`FIGURES`."""
+        return [Path(p) for p in sorted(self._written)]
 
 
 def make_figures(

@@ -17,7 +17,7 @@ from ..exceptions import ConfigurationError
 from ..result import SimulationResult
 from .cases import CASES, CHOICES, DT, DURATION, run_cases
 from .claims import Claim, _r, check_claims, ripple
-from .figures import make_figures
+from .figures import FigureTasks
 
 # ----------------------------------------------------------------- tables, report
 _CSV_FIELDS = (
@@ -218,9 +218,13 @@ def reproduce(
         raise ConfigurationError(f"jobs must be >= 1, got {jobs}")
     out = output_dir("out", out)
     t0 = time.perf_counter()
-    results = run_cases(CASES, out, jobs=jobs, duration=float(duration), dt=dt, show_progress=show_progress)
+    # the figures are drawn in the runs' pool as soon as their runs end
+    tasks = FigureTasks(out, (c.id for c in CASES), fmt=fmt)
+    results = run_cases(
+        CASES, out, jobs=jobs, duration=float(duration), dt=dt, show_progress=show_progress, after=tasks
+    )
     claims = check_claims(results)
-    figures = make_figures(results, out, fmt=fmt, jobs=jobs or os.cpu_count() or 1)
+    figures = tasks.paths
     write_summary_csv(results, out / "summary.csv")
     (out / "claims.json").write_text(json.dumps([c.as_dict() for c in claims], indent=2) + "\n")
     wall = time.perf_counter() - t0
