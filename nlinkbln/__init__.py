@@ -30,9 +30,15 @@ def _exit_on_interrupt_while_importing() -> None:
 _import_interrupt = None  # the handler above, while it is installed
 _exit_on_interrupt_while_importing()
 
-from ._numba_cache import choose_cache_dir, hold_sigint_while_compiling, install_cache_locator  # noqa: E402
+from ._numba_cache import (  # noqa: E402
+    choose_cache_dir,
+    hold_sigint_while_compiling,
+    install_cache_locator,
+    preload_blas,
+)
 
 choose_cache_dir()  # before numba is imported: it reads NUMBA_CACHE_DIR once
+preload_blas()  # SciPy's BLAS tables without scipy.linalg's package (a quarter of a second)
 install_cache_locator()  # before any kernel is defined: a cached kernel is stale when any module changes
 hold_sigint_while_compiling()  # Ctrl-C mid-compilation is delivered when the kernel is whole
 

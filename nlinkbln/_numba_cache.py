@@ -128,6 +128,58 @@ def _tolerate_damaged_files(caching: Any) -> None:
     files._nlinkbln_tolerant = True
 
 
+#: SciPy's BLAS/LAPACK function tables, the only part of SciPy numba's compiled code calls.
+BLAS_MODULES = ("scipy.linalg.cython_blas", "scipy.linalg.cython_lapack")
+
+
+def preload_blas() -> list[str]:
+    """Load SciPy's ``cython_blas`` and ``cython_lapack`` without running ``scipy.linalg``'s package.
+
+    numba imports ``scipy.linalg.cython_blas`` when it loads its first kernel (the BLAS check of
+    ``numba.np.arraymath``), and later looks the BLAS/LAPACK functions up in those two modules.
+    Importing them runs ``scipy.linalg/__init__``, whose array-API layer clones numpy and so imports
+    ``numpy.f2py``, ``numpy.ma`` and ``numpy.testing``: about a quarter of a second of every short
+    command. The two extension modules themselves need none of it (they import only numpy), so they
+    are loaded here from their files and registered under their names; numba's import then finds
+    them. ``scipy.linalg`` is imported as usual by whoever asks for it later, and takes these
+    same modules. Nothing is done when either is imported already or cannot be found (numba then
+    imports them its usual way). Returns the names loaded here.
+    """
+    import importlib.machinery
+    import importlib.util
+
+    if any(name in sys.modules for name in (*BLAS_MODULES, "scipy.linalg")):
+        return []
+    try:
+        spec = importlib.util.find_spec("scipy")  # finds, does not import, the package
+    except (ImportError, ValueError):
+        return []
+    if spec is None or not spec.submodule_search_locations:
+        return []
+    folder = Path(next(iter(spec.submodule_search_locations))) / "linalg"
+    files = {}
+    for name in BLAS_MODULES:
+        stem = name.rsplit(".", 1)[1]
+        found = [folder / (stem + s) for s in importlib.machinery.EXTENSION_SUFFIXES if (folder / (stem + s)).is_file()]
+        if not found:
+            return []
+        files[name] = found[0]
+    loaded = []
+    for name, path in files.items():
+        mspec = importlib.util.spec_from_file_location(name, path)
+        if mspec is None or mspec.loader is None:  # pragma: no cover - an extension file has a loader
+            break
+        module = importlib.util.module_from_spec(mspec)
+        sys.modules[name] = module
+        try:
+            mspec.loader.exec_module(module)
+        except Exception:  # a SciPy laid out otherwise: numba's own import decides
+            del sys.modules[name]
+            break
+        loaded.append(name)
+    return loaded
+
+
 def user_cache_dir(env: MutableMapping[str, str] = os.environ) -> Path:
     """``$XDG_CACHE_HOME/nlinkbln`` (default ``~/.cache/nlinkbln``)."""
     base = env.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")

@@ -748,7 +748,19 @@ def _say_fallback(robot: Any, visual: str) -> None:
         )
 
 
+class _NoBar:
+    """The progress bar of a quiet run (tqdm not imported)."""
+
+    def update(self, n: float) -> None:
+        """Nothing to draw."""
+
+    def close(self) -> None:
+        """Nothing to close."""
+
+
 def _bar(total: float, disabled: bool) -> Any:
+    if disabled:
+        return _NoBar()
     from tqdm import tqdm
 
     return tqdm(
@@ -773,7 +785,8 @@ def _save_plots(result: Any, out: Path) -> None:
     ):
         if name == "weights" and not result.weight_names:
             continue
-        save_figure(fn([result], label, title=f"{label[0]}: {name}"), out / f"{name}.png", dpi=150)
+        fig = fn([result], label, title=f"{label[0]}: {name}", layout="fixed")  # the text drawn once
+        save_figure(fig, out / f"{name}.png", dpi=150)
     if result.ka is not None and result.joint_limits() is not None:
         save_figure(plots.plot_joint_limit(result), out / "limits.png", dpi=150)
 

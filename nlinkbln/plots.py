@@ -1,7 +1,10 @@
 """Figures from results. Every function takes results and returns a matplotlib Figure; none
 shows a window or runs a simulation.
 
-Sizes suit a printed column (3.5 in wide per panel column, 8-9 pt text).
+Sizes suit a printed column (3.5 in wide per panel column, 8-9 pt text). The panel figures take
+``layout="constrained"`` (the default: matplotlib sizes the margins, drawing the text three times)
+or ``layout="fixed"`` (margins of fixed inches, the text drawn once: the command line's figures,
+about twice as fast to save).
 """
 
 from __future__ import annotations
@@ -40,10 +43,18 @@ def _styled(func):  # noqa: ANN001, ANN202
     return wrapper
 
 
-def _figure(rows: int, title: str | None, width: float = 3.5, height: float = 1.5):  # noqa: ANN202
+#: The fixed layout's margins [in]: left (the y tick labels and label), right, top (with a title:
+#: ``title``), bottom (the x tick labels and label), the gap between panels, a legend row.
+FIXED_MARGINS = {"left": 0.74, "right": 0.12, "top": 0.1, "title": 0.3, "bottom": 0.42, "gap": 0.12, "row": 0.17}
+LAYOUTS = ("constrained", "fixed")
+
+
+def _figure(rows: int, title: str | None, width: float = 3.5, height: float = 1.5, layout: str = "constrained"):  # noqa: ANN202
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, 0.9 + height * rows), layout="constrained")
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
+    fig = Figure(figsize=(width, 0.9 + height * rows), layout="constrained" if layout == "constrained" else None)
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
     if title:
         fig.suptitle(title, fontsize=8)
@@ -51,12 +62,34 @@ def _figure(rows: int, title: str | None, width: float = 3.5, height: float = 1.
 
 
 def _legend(fig, ax) -> None:  # noqa: ANN001
-    """One legend below the panels, with as many columns as fit the figure's width."""
+    """One legend below the panels, with as many columns as fit the figure's width (and, in the
+    fixed layout, the margins that make room for it)."""
     handles, labels = ax.get_legend_handles_labels()
+    fixed = fig.get_layout_engine() is None
+    rows = 0
     if handles:
         width_chars = fig.get_figwidth() * 72 / 7 * 1.6  # 7 pt text, ~0.6 em per character
         ncol = max(1, min(len(handles), int(width_chars // (max(len(lab) for lab in labels) + 6))))
-        fig.legend(handles, labels, loc="outside lower center", ncol=ncol, frameon=False)
+        rows = -(-len(handles) // ncol)
+        if fixed:
+            fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=ncol, frameon=False)
+        else:
+            fig.legend(handles, labels, loc="outside lower center", ncol=ncol, frameon=False)
+    if fixed:
+        _fixed_margins(fig, rows)
+
+
+def _fixed_margins(fig, legend_rows: int) -> None:  # noqa: ANN001
+    """The fixed layout: :data:`FIXED_MARGINS` in inches, whatever the figure's size."""
+    m = FIXED_MARGINS
+    w, h = fig.get_size_inches()
+    top = m["title"] if getattr(fig, "_suptitle", None) is not None else m["top"]
+    bottom = m["bottom"] + legend_rows * m["row"]
+    panels = len(fig.axes)  # the panels (an inset is its panel's child, not the figure's)
+    panel = max((h - top - bottom - m["gap"] * (panels - 1)) / max(panels, 1), 0.1)
+    fig.subplots_adjust(
+        left=m["left"] / w, right=1 - m["right"] / w, top=1 - top / h, bottom=bottom / h, hspace=m["gap"] / panel
+    )
 
 
 def _colour(label: str, k: int) -> str:
@@ -157,15 +190,18 @@ def plot_tracking(
     *,
     title: str | None = None,
     inset: bool = True,
+    layout: str = "constrained",
 ):  # noqa: ANN201
     """q_i(t) of each result against q_d,i(t), with the band q_d +- b, one panel per joint.
 
     The curves lie on top of each other at full scale, so an inset zooms in on a window
     around the slowest point of q_d, where the band and the errors are visible.
+
+    ``layout``: "constrained" or "fixed" (the module's docstring).
     """
     labels = _labels(results, labels)
     r0 = results[0]
-    fig, axes = _figure(r0.n, title)
+    fig, axes = _figure(r0.n, title, layout=layout)
     w0, w1 = _zoom_window(r0)
     sel = (r0.t >= w0) & (r0.t <= w1)
     for j, ax in enumerate(axes):
@@ -194,15 +230,18 @@ def plot_error(
     *,
     title: str | None = None,
     inset: bool = True,
+    layout: str = "constrained",
 ):  # noqa: ANN201
     """Tracking errors e1_i(t) with the bound +-b_i (or -k_a,i(t), k_b,i(t) of a time-varying
     barrier, the scale set by their closest approach), one panel per joint.
 
     When the errors are much smaller than b, an inset shows them at their own scale.
+
+    ``layout``: "constrained" or "fixed" (the module's docstring).
     """
     labels = _labels(results, labels)
     r0 = results[0]
-    fig, axes = _figure(r0.n, title)
+    fig, axes = _figure(r0.n, title, layout=layout)
     ka, kb = r0.bounds()
     for j, ax in enumerate(axes):
         b = min(float(ka[:, j].min()), float(kb[:, j].min())) if r0.ka is not None else r0.bound[j]
@@ -228,11 +267,15 @@ def plot_torque(
     *,
     title: str | None = None,
     after_deadzone: bool = False,
+    layout: str = "constrained",
 ):  # noqa: ANN201
-    """Commanded torques tau_i(t) (or D(tau) with ``after_deadzone``), one panel per joint."""
+    """Commanded torques tau_i(t) (or D(tau) with ``after_deadzone``), one panel per joint.
+
+    ``layout``: "constrained" or "fixed" (the module's docstring).
+    """
     labels = _labels(results, labels)
     r0 = results[0]
-    fig, axes = _figure(r0.n, title)
+    fig, axes = _figure(r0.n, title, layout=layout)
     for j, ax in enumerate(axes):
         for k, r in enumerate(results):
             y = r.dtau[:, j] if after_deadzone else r.tau[:, j]
@@ -246,10 +289,17 @@ def plot_torque(
 
 @_styled
 def plot_weight_norms(
-    results: Sequence[SimulationResult], labels: Sequence[str] | None = None, *, title: str | None = None
+    results: Sequence[SimulationResult],
+    labels: Sequence[str] | None = None,
+    *,
+    title: str | None = None,
+    layout: str = "constrained",
 ):  # noqa: ANN201
     """Frobenius norms of the weights, one panel per part of z marked as weights (the networks' W,
-    W_tau; a Law's own), labelled by the part's name and what it estimates when the part says."""
+    W_tau; a Law's own), labelled by the part's name and what it estimates when the part says.
+
+    ``layout``: "constrained" or "fixed" (the module's docstring).
+    """
     with_nets = [(r, lab) for r, lab in zip(results, _labels(results, labels), strict=True) if r.weight_names]
     names: list[str] = []
     notes: dict[str, str] = {}
@@ -257,7 +307,7 @@ def plot_weight_norms(
         names.extend(n for n in r.weight_names if n not in names)
         for name, note in zip(r.weight_names, r.weight_labels, strict=False):
             notes.setdefault(name, note)
-    fig, axes = _figure(max(1, len(names)), title)
+    fig, axes = _figure(max(1, len(names)), title, layout=layout)
     for j, name in enumerate(names):
         ax = axes[j]
         for k, (r, lab) in enumerate(with_nets):
@@ -266,8 +316,7 @@ def plot_weight_norms(
         ax.set_ylabel(f"||{name}||" + (f" ({notes[name]})" if notes.get(name) else ""))
     if not names:
         axes[0].text(0.5, 0.5, "no network weights", ha="center", va="center", transform=axes[0].transAxes)
-    else:
-        _legend(fig, axes[0])
+    _legend(fig, axes[0])  # no handles without names: the fixed layout's margins only
     axes[-1].set_xlabel("t [s]")
     return fig
 
