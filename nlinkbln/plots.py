@@ -56,8 +56,8 @@ def _figure(rows: int, title: str | None, width: float = 3.5, height: float = 1.
         raise ValueError(f"layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
     fig = Figure(figsize=(width, 0.9 + height * rows), layout="constrained" if layout == "constrained" else None)
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
-    if title:
-        fig.suptitle(title, fontsize=8)
+    if title:  # the fixed layout: its top 0.05 in below the figure's edge, in the top margin
+        fig.suptitle(title, fontsize=8, **({} if layout == "constrained" else {"y": 1 - 0.05 / fig.get_figheight()}))
     return fig, axes
 
 
