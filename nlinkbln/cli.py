@@ -772,23 +772,65 @@ def _bar(total: float, disabled: bool) -> Any:
     )
 
 
-def _save_plots(result: Any, out: Path) -> None:
+#: The result simulate's forked plot workers draw (inherited by the fork: nothing is pickled).
+_PLOT_RESULT: list[Any] = []
+
+
+def _plot_names(result: Any) -> list[str]:
+    """The figures a run's folder gets: tracking, error, torque, weights (with weights) and limits
+    (with a joint-limit barrier); the heaviest first, so that two workers finish together."""
+    names = ["tracking", "error", "torque"] + (["weights"] if result.weight_names else [])
+    if result.ka is not None and result.joint_limits() is not None:
+        names.append("limits")
+    return names
+
+
+def _draw_plot(task: tuple[str, str]) -> str:
+    """Draw and save one of :data:`_PLOT_RESULT`'s figures, ``(name, out folder)``; returns the name."""
     from . import plots
     from ._io import save_figure
 
+    name, out = task
+    result = _PLOT_RESULT[0]
     label = [result.config.get("label", "run")]
-    for name, fn in (
-        ("tracking", plots.plot_tracking),
-        ("error", plots.plot_error),
-        ("torque", plots.plot_torque),
-        ("weights", plots.plot_weight_norms),
-    ):
-        if name == "weights" and not result.weight_names:
-            continue
-        fig = fn([result], label, title=f"{label[0]}: {name}", layout="fixed")  # the text drawn once
-        save_figure(fig, out / f"{name}.png", dpi=150)
-    if result.ka is not None and result.joint_limits() is not None:
-        save_figure(plots.plot_joint_limit(result), out / "limits.png", dpi=150)
+    if name == "limits":
+        fig = plots.plot_joint_limit(result)
+    else:
+        fn = {"tracking": plots.plot_tracking, "error": plots.plot_error, "torque": plots.plot_torque}
+        fn["weights"] = plots.plot_weight_norms
+        fig = fn[name]([result], label, title=f"{label[0]}: {name}", layout="fixed")  # the text drawn once
+    save_figure(fig, Path(out) / f"{name}.png", dpi=150)
+    return name
+
+
+def _plot_jobs(figures: int) -> int:
+    """How many processes draw simulate's figures: two when this process may run on two CPUs."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(2, cpus, figures))
+
+
+def _save_plots(result: Any, out: Path) -> None:
+    """simulate's figures, in two forked processes when two CPUs are there (matplotlib imported
+    first, so that both inherit it), else one after the other; the same files either way."""
+    import multiprocessing as mp
+
+    names = _plot_names(result)
+    jobs = _plot_jobs(len(names))
+    _PLOT_RESULT[:] = [result]
+    try:
+        if jobs > 1 and "fork" in mp.get_all_start_methods():
+            import matplotlib.figure  # noqa: F401 - imported once, before the fork
+            from matplotlib.backends import backend_agg  # noqa: F401
+
+            from . import plots  # noqa: F401
+            from ._io import pool_results
+
+            list(pool_results(mp.get_context("fork"), jobs, _draw_plot, [(n, str(out)) for n in names]))
+        else:
+            for name in names:
+                _draw_plot((name, str(out)))
+    finally:
+        _PLOT_RESULT.clear()
 
 
 # -------------------------------------------------------------------- reproduce

@@ -99,6 +99,7 @@ def test_simulate_draws_its_figures_in_the_fixed_layout_with_every_label_on_the_
         return real(fig, path, **kw)
 
     monkeypatch.setattr(_io, "save_figure", keep)
+    monkeypatch.setattr(cli, "_plot_jobs", lambda figures: 1)  # drawn here, where they are kept
     assert cli.main(["simulate", "--robot", "ur5", "--duration", "0.02", "--quiet", "--out", str(tmp_path)]) == 0
     assert sorted(saved) == ["error.png", "torque.png", "tracking.png", "weights.png"]
     for name, fig in saved.items():
@@ -121,3 +122,27 @@ def test_simulate_draws_its_figures_in_the_fixed_layout_with_every_label_on_the_
 def test_an_unknown_layout_is_one_clear_error() -> None:
     with pytest.raises(ValueError, match="layout 'tight': expected one of constrained, fixed"):
         plots._figure(2, None, layout="tight")
+
+
+def test_the_figures_drawn_by_two_forked_workers_are_the_ones_drawn_in_turn(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from nlinkbln.result import SimulationResult
+
+    assert (
+        cli.main(
+            ["simulate", "--robot", "paper-2dof", "--duration", "0.02", "--no-plots", "--quiet", "--out", str(tmp_path)]
+        )
+        == 0
+    )
+    result = SimulationResult.load(tmp_path / "result.npz")
+    files = {}
+    for jobs in (1, 2):
+        monkeypatch.setattr(cli, "_plot_jobs", lambda figures, jobs=jobs: jobs)
+        out = tmp_path / f"jobs{jobs}"
+        out.mkdir()
+        cli._save_plots(result, out)
+        files[jobs] = {p.name: p.read_bytes() for p in sorted(out.iterdir())}
+    assert sorted(files[1]) == ["error.png", "torque.png", "tracking.png", "weights.png"]
+    assert files[2] == files[1]  # the same bytes: nothing depends on which process drew it
+    assert cli._PLOT_RESULT == []  # the result is not held after the figures
