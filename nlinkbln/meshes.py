@@ -219,7 +219,9 @@ def _check_mesh(real: Path, st: os.stat_result, roots: Sequence[Path]) -> _Check
     import stat
 
     if not _inside(real, roots):
-        return _Checked(None, "is outside the URDF's folder and the package folders given")
+        return _Checked(
+            None, "is outside the URDF's folder and the package folders given (--package-dir DIR allows one)"
+        )
     if not stat.S_ISREG(st.st_mode):
         return _Checked(None, "is not a regular file")
     if st.st_size > MESH_BYTES:
