@@ -401,6 +401,21 @@ def _check_link_numbers(link: ET.Element, where: str) -> None:
                 _floats(origin.get("rpy"), 3, f"{tag} origin rpy", where, bound=MAX_LENGTH)
             if tag == "visual":  # collisions are not read (nothing here collides)
                 _check_geometry(el, tag, where)
+            else:
+                _check_collision_shape(el, where)
+
+
+def _check_collision_shape(el: ET.Element, where: str) -> None:
+    """A collision is not read here, but the URDF parser reads its shape: one that is not URDF's
+    (PyBullet's ``<plane>`` and ``<cdf>``) is named here, not as the parser's "Unknown tag"."""
+    geom = el.find("geometry")
+    children = [] if geom is None else list(geom)
+    if children and not any(c.tag in _SHAPES for c in children):
+        other = children[0].tag
+        raise RobotModelError(
+            f"{where}: its <collision> has <{other}>, which is not a URDF shape (another simulator's extension); "
+            f"replace it by one of {', '.join(f'<{k}>' for k in _SHAPES)} or remove that <collision>"
+        )
 
 
 def check_mimic(root: ET.Element, urdf: Path) -> None:

@@ -110,3 +110,27 @@ def test_a_wheel_installed_urdf_embeds_its_package_meshes(tmp_path: Path, monkey
     meshes._SAID.clear()  # each warning is said once per process
     with pytest.warns(nb.recording.RecordingWarning, match="outside the URDF's folder"):  # site-packages itself: no
         assert record(r, tmp_path / "c.html", ghost=False)["fallback_links"] == ["fore", "upper"]
+
+
+def test_a_collision_shape_urdf_does_not_have_is_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """pybullet_data's plane_implicit.urdf (``<plane>``) and concave_box.urdf (``<cdf>``) were
+    refused with the parser's "not a readable URDF (ValueError: Unknown tag: plane)", naming
+    neither the link nor the collision; now one line names both and what to do."""
+    from nlinkbln.cli import main
+
+    urdf = _arm(tmp_path / "arm")
+    text = urdf.read_text().replace(
+        '<visual><geometry><mesh filename="meshes/fore.dae"/></geometry></visual>',
+        '<visual><geometry><mesh filename="meshes/fore.dae"/></geometry></visual>'
+        '<collision><geometry><plane normal="0 0 1"/></geometry></collision>',
+    )
+    urdf.write_text(text)
+    assert main(["info", str(urdf)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        f"nlinkbln: error: {urdf}: link 'fore': its <collision> has <plane>, which is not a URDF shape (another "
+        "simulator's extension); replace it by one of <box>, <cylinder>, <sphere>, <capsule>, <mesh> or remove that "
+        "<collision>"
+    ], err
+    urdf.write_text(text.replace('<plane normal="0 0 1"/>', '<cylinder radius="0.03" length="0.4"/>'))
+    assert main(["info", str(urdf)]) == 0  # with a URDF shape it loads
