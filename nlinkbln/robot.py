@@ -224,7 +224,7 @@ class RobotModel:
             robot = cls._from_file(urdf, dirs, source or str(given), base=given.parent, **kw)
         except RobotModelError as exc:
             if urdf == given:
-                if _xacro.looks_like_xacro(given):
+                if _xacro.looks_like_xacro(given) or "$(" in str(exc) or "${" in str(exc):  # e.g. $(optenv ...) left in
                     raise RobotModelError(
                         f"{' '.join(str(exc).split())}; the file holds xacro (${{...}}, $(...)): rename it .xacro "
                         "to expand it with the xacro package"

@@ -134,3 +134,25 @@ def test_a_collision_shape_urdf_does_not_have_is_named(tmp_path: Path, capsys: p
     ], err
     urdf.write_text(text.replace('<plane normal="0 0 1"/>', '<cylinder radius="0.03" length="0.4"/>'))
     assert main(["info", str(urdf)]) == 0  # with a URDF shape it loads
+
+
+def test_an_unexpanded_substitution_in_a_urdf_says_how_to_expand_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """pybullet_data's husky.urdf (expanded by xacro, without the xacro namespace) still holds
+    ``xyz="$(optenv HUSKY_IMU_XYZ 0.19 0 0.149)"``: on 3d19e45 the line said only "is not 3
+    numbers"; now it says to rename the file .xacro, and the renamed file loads."""
+    pytest.importorskip("xacro")
+    from nlinkbln.cli import main
+
+    urdf = _arm(tmp_path / "arm")
+    text = urdf.read_text().replace('<origin xyz="0 0 0.4"/>', '<origin xyz="$(optenv ARM_ELBOW 0 0 0.4)"/>')
+    urdf.write_text(text)
+    assert main(["info", str(urdf)]) == 2
+    (err,) = capsys.readouterr().err.strip().splitlines()
+    assert "origin xyz = '$(optenv ARM_ELBOW 0 0 0.4)' is not 3 numbers" in err, err
+    assert err.endswith("rename it .xacro to expand it with the xacro package"), err
+    renamed = urdf.with_name("arm.urdf.xacro")
+    urdf.rename(renamed)
+    assert main(["info", str(renamed)]) == 0
+    assert "2 actuated joints" in capsys.readouterr().out
