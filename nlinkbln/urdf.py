@@ -261,13 +261,14 @@ def _floats(
     ``bound``, from an attribute, or None when it is absent."""
     if text is None:
         return None
-    parts = text.split()
     try:
-        vals = [float(x) for x in parts]
+        vals = [float(x) for x in text.split()]
     except ValueError:
-        raise RobotModelError(f"{where}: {what} = {text[:60]!r} is not {_count(count)}") from None
+        vals = []
     if len(vals) != count or not all(math.isfinite(v) or (infinite and not math.isnan(v)) for v in vals):
-        raise RobotModelError(f"{where}: {what} = {text[:60]!r} must be {_count(count, 'finite ')}")
+        # one wording for a word, a comma, a count or a NaN: what the attribute must hold
+        sep = " separated by spaces, not commas" if "," in text else ""
+        raise RobotModelError(f"{where}: {what} = {text[:60]!r} must be {_count(count, 'finite ')}{sep}")
     if any(math.isfinite(v) and abs(v) > bound for v in vals):
         raise RobotModelError(f"{where}: {what} = {text[:60]!r} is beyond {bound:g} in size; not a robot's")
     return vals

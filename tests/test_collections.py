@@ -150,9 +150,25 @@ def test_an_unexpanded_substitution_in_a_urdf_says_how_to_expand_it(
     urdf.write_text(text)
     assert main(["info", str(urdf)]) == 2
     (err,) = capsys.readouterr().err.strip().splitlines()
-    assert "origin xyz = '$(optenv ARM_ELBOW 0 0 0.4)' is not 3 numbers" in err, err
+    assert "origin xyz = '$(optenv ARM_ELBOW 0 0 0.4)' must be 3 finite numbers" in err, err
     assert err.endswith("rename it .xacro to expand it with the xacro package"), err
     renamed = urdf.with_name("arm.urdf.xacro")
     urdf.rename(renamed)
     assert main(["info", str(renamed)]) == 0
     assert "2 actuated joints" in capsys.readouterr().out
+
+
+def test_a_bad_number_list_has_one_wording_and_names_a_comma(tmp_path: Path) -> None:
+    """pybullet_data's bike.urdf (xyz="0.07, 0, -0.69") was "is not 3 numbers" and microtaur's four
+    rpy numbers "must be 3 finite numbers": one fault, two wordings. Now one, and a comma is named."""
+    from nlinkbln.chain import serial_chain_urdf
+
+    for bad, needle in (
+        ("0.07, 0, -0.69", "must be 3 finite numbers separated by spaces, not commas"),
+        ("0 0 0 0", "must be 3 finite numbers"),
+        ("0 x 0", "must be 3 finite numbers"),
+    ):
+        p = tmp_path / "bad.urdf"
+        p.write_text(serial_chain_urdf(2).replace('<origin xyz="0.15 0 0"/>', f'<origin xyz="{bad}"/>', 1))
+        with pytest.raises(nb.RobotModelError, match=needle.replace("(", r"\(")):
+            nb.load_robot(str(p))
