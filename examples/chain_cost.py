@@ -34,7 +34,7 @@ def _cell(path: Path, controller: str, duration: float, repeats: int) -> dict:
     for _ in range(repeats):
         t0 = time.process_time()
         runs.append(exp.run())
-        cpu.append(time.process_time() - t0 - runs[-1].compile_seconds)
+        cpu.append(time.process_time() - t0 - getattr(runs[-1], "compile_seconds", 0.0))
     r = runs[0]
     ratio = float(np.max(np.asarray(r.max_abs_e1()) / np.asarray(r.bound)))
     return {
