@@ -40,10 +40,30 @@ def test_record_motion(tmp_path: Path) -> None:
 
 
 def test_chain_cost(capsys: pytest.CaptureFixture[str]) -> None:
-    _load("chain_cost").main(["--duration", "0.1", "--sizes", "2,3", "--repeats", "1"])
+    _load("chain_cost").main(
+        ["--duration", "0.1", "--sizes", "2,3", "--repeats", "1", "--controllers", "pd,state-feedback"]
+    )
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 3 and lines[1].split()[0] == "2" and lines[2].split()[0] == "3"
-    assert "completed" not in lines[1] and "step" not in lines[1]  # a failed run would name its status
+    rows = [line.split() for line in lines[1:]]
+    assert [(r[0], r[1]) for r in rows] == [("2", "pd"), ("2", "state-feedback"), ("3", "pd"), ("3", "state-feedback")]
+    assert all(len(r) == 7 for r in rows)  # a failed run would append its status
+
+
+def test_chain_cost_ratios_are_issue_32s() -> None:
+    """Steps 28/14, cost 28/7 (wall and CPU) and output over state feedback, from the cells' figures."""
+    cell = lambda wall, steps: {"wall": wall, "cpu": wall / 2, "steps": steps}  # noqa: E731
+    cells = {
+        (7, "state-feedback"): cell(0.1, 500),
+        (14, "state-feedback"): cell(0.4, 1000),
+        (28, "state-feedback"): cell(1.5, 2500),
+        (28, "output-feedback"): cell(3.0, 4000),
+    }
+    lines = _load("chain_cost")._ratios(cells)
+    assert lines == [
+        "state-feedback: steps 28/14 = 2.50 (target <= 3)",
+        "state-feedback: cost 28/7 = 15.0 wall, 15.0 cpu (target <= 20)",
+        "n = 28: cost OF/SF = 2.00 wall, 2.00 cpu (target <= 2)",
+    ]
 
 
 def test_mujoco_loop(capsys: pytest.CaptureFixture[str]) -> None:
