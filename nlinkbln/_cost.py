@@ -3,9 +3,13 @@
 An explicit integrator's step is bounded by its stability limit over the fastest decaying mode
 (:data:`DOPRI5_STABILITY` over the rate, for Dormand-Prince). On robots whose
 URDF damping d_i sits on a light link (a finger, a wrist), the velocity mode M q'' = -(D + K2 + C) q'
-decays at lambda_max(M^-1 (D + K2 + C)), up to 10^6 1/s (Allegro's fingertips), and sets the step
-whatever the tolerances: 10^5-10^6 steps per simulated second. :func:`run_cost` estimates the steps
-and the wall time; :func:`warn_slow_run` says so in one line when the estimate is over a minute.
+decays at lambda_max(M^-1 (D + K2 + C)), up to 10^6 1/s (Allegro's fingertips), and would set an
+explicit step whatever the tolerances: 10^5-10^6 steps per simulated second. A run whose damping
+alone is that fast (:func:`stiff_damping`: lambda_max(M^-1 D) over :data:`STIFF_DAMPING_RATE`) takes
+the additive pair instead (:data:`nlinkbln._integrate.INTEG_ARK`: the velocity equation implicit),
+whose step that mode no longer bounds. :func:`run_cost` estimates the steps and the wall time of
+the integrator the run takes; :func:`warn_slow_run` says so in one line when the estimate is over a
+minute.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["RunCost", "RunCostWarning", "run_cost", "velocity_rate", "warn_slow_run"]
+__all__ = ["RunCost", "RunCostWarning", "run_cost", "stiff_damping", "velocity_rate", "warn_slow_run"]
 
 #: Dormand-Prince 5(4)'s and classic RK4's stability limits on the negative real axis (|h lambda|).
 DOPRI5_STABILITY = 3.3
@@ -30,6 +34,12 @@ STAGE_US0, STAGE_US2 = 1.0, 0.025
 DP_STAGES, REJECTED_SHARE = 6, 1.1
 #: The Python stage (no shim, or a law of the user's) is about this much slower.
 PYTHON_FACTOR = 5.0
+#: Over this decay rate [1/s] of the URDF damping's fastest mode, lambda_max(M^-1 D) at the start,
+#: an adaptive run takes the additive pair (3000 explicit steps per simulated second for that mode
+#: alone; a step of the pair costs about ARK_STAGES + n stages: 5 implicit stages of about 2
+#: evaluations, the new state, and the Jacobian's n differences).
+STIFF_DAMPING_RATE = 1e4
+ARK_STAGES = 12
 
 
 class RunCostWarning(UserWarning):
@@ -82,21 +92,42 @@ def velocity_rate(M: np.ndarray, damping: np.ndarray, controller: Any) -> tuple[
     return float(w.real[k]), int(np.argmax(np.abs(v[:, k])))
 
 
+def _damping(plant: Any) -> np.ndarray:
+    """The plant's viscous damping d (n,), zeros when it has none."""
+    n = plant.true_robot.n
+    return plant.damping_vector if getattr(plant, "damping", True) is not False else np.zeros(n)
+
+
+def stiff_damping(plant: Any, q0: np.ndarray) -> bool:
+    """Whether the plant's URDF damping has a mode faster than :data:`STIFF_DAMPING_RATE`,
+    lambda_max(M(q0)^-1 D): the adaptive run then takes the additive pair (the velocity implicit)."""
+    d = _damping(plant)
+    if not np.any(d > 0):
+        return False
+    M = plant.true_robot.mass_matrix(np.asarray(q0, dtype=float))
+    rate, _ = velocity_rate(M, d, None)
+    return rate > STIFF_DAMPING_RATE
+
+
 def run_cost(plant: Any, controller: Any, q0: np.ndarray, duration: float, *, native: bool = True) -> RunCost:
     """The adaptive integrator's cost of a run, estimated at the start state: its steps are at least
-    ``duration`` rate / 3.3 (Dormand-Prince's stability limit on the real axis, ``rate`` from
+    ``duration`` rate / 3.3 (the explicit part's stability limit on the real axis, ``rate`` from
     :func:`velocity_rate` and the controller's own fastest mode, plus rejections), each at the cost
-    model's microseconds (:data:`STAGE_US0`, :data:`STAGE_US2`)."""
+    model's microseconds (:data:`STAGE_US0`, :data:`STAGE_US2`) times its stages. A run with
+    :func:`stiff_damping` takes the additive pair: its velocity is implicit, so the damping's mode
+    no longer counts (the gains' K2 + C still do), and a step costs ARK_STAGES + n stages."""
 
     robot = plant.true_robot
     n = robot.n
     M = robot.mass_matrix(np.asarray(q0, dtype=float))
-    damping = plant.damping_vector if getattr(plant, "damping", True) is not False else np.zeros(n)
-    rate, j = velocity_rate(M, damping, controller)
+    damping = _damping(plant)
+    implicit = stiff_damping(plant, q0)
+    rate, j = velocity_rate(M, np.zeros(n) if implicit else damping, controller)
     own, _ = controller.fastest_mode()
     rate = max(rate, float(own))
     steps = REJECTED_SHARE * duration * rate / DOPRI5_STABILITY
-    us = DP_STAGES * (STAGE_US0 + STAGE_US2 * n * n) * (1.0 if native else PYTHON_FACTOR)
+    stages = ARK_STAGES + n if implicit else DP_STAGES
+    us = stages * (STAGE_US0 + STAGE_US2 * n * n) * (1.0 if native else PYTHON_FACTOR)
     return RunCost(rate, robot.joint_names[j], steps, steps * us * 1e-6)
 
 

@@ -26,8 +26,9 @@ __all__ = ["OUTPUTS", "Workspace"]
 OUTPUTS = ("tau", "dtau", "e1", "e2", "qd", "dqd", "x2", "fdis", "bar", "ka", "kb")
 N_OUT = len(OUTPUTS)
 
-#: integrators (WorkRecord.integrator)
-INTEG_RK4, INTEG_DOPRI5 = 0, 1
+#: integrators (WorkRecord.integrator): RK4, Dormand-Prince, and Kennedy and Carpenter's additive pair
+#: ARK4(3)6L[2]SA with the velocity equation implicit (stiff URDF damping: :data:`ARK_AE`)
+INTEG_RK4, INTEG_DOPRI5, INTEG_ARK = 0, 1, 2
 RK_A = (0.0, 0.5, 0.5, 1.0)
 #: The stage code "complete the previous RK4 step, then stage 0" (saves a call per step).
 RK4_FINISH = 7
@@ -59,6 +60,40 @@ DP_DENSE = (
     -1453857185.0 / 822651844.0,
     69997945.0 / 29380423.0,
 )
+
+#: ARK4(3)6L[2]SA (Kennedy and Carpenter, Appl. Numer. Math. 44 (2003) 139-181): an explicit RK on
+#: q and z (:data:`ARK_AE`, the lower triangle row by row, as DP_A) and an L-stable, stiffly accurate
+#: ESDIRK on the velocity (:data:`ARK_AI`, the lower triangle with its diagonal GAMMA: row s has
+#: s + 1 entries from offset s (s + 1) / 2 - 1), sharing b (:data:`ARK_B`), the embedded 3rd-order
+#: weights' difference :data:`ARK_E` and the nodes :data:`ARK_C`. Stages 0-5 are the pair's, stage
+#: 6 is the new state y0 + h sum b_m k_m (first same as last, as Dormand-Prince's stage 6). The
+#: implicit stages' velocity v_s = v0 + h sum_(m<s) ai_sm k_m + h GAMMA q''(t_s, q_s, v_s, z_s) is
+#: solved by the loop (:func:`nlinkbln._native_stage.ark_stages`); the stage kernel reads it from
+#: the workspace's ``vs``.
+ARK_GAMMA = 0.25
+ARK_C = (0.0, 0.5, 83.0 / 250.0, 31.0 / 50.0, 17.0 / 20.0, 1.0, 1.0)
+ARK_AE = (
+    0.5,
+    13861.0 / 62500.0, 6889.0 / 62500.0,
+    -116923316275.0 / 2393684061468.0, -2731218467317.0 / 15368042101831.0, 9408046702089.0 / 11113171139209.0,
+    -451086348788.0 / 2902428689909.0, -2682348792572.0 / 7519795681897.0, 12662868775082.0 / 11960479115383.0,
+    3355817975965.0 / 11060851509271.0,
+    647845179188.0 / 3216320057751.0, 73281519250.0 / 8382639484533.0, 552539513391.0 / 3454668386233.0,
+    3354512671639.0 / 8306763924573.0, 4040.0 / 17871.0,
+)  # fmt: skip
+ARK_AI = (
+    0.25, 0.25,
+    8611.0 / 62500.0, -1743.0 / 31250.0, 0.25,
+    5012029.0 / 34652500.0, -654441.0 / 2922500.0, 174375.0 / 388108.0, 0.25,
+    15267082809.0 / 155376265600.0, -71443401.0 / 120774400.0, 730878875.0 / 902184768.0, 2285395.0 / 8070912.0, 0.25,
+    82889.0 / 524892.0, 0.0, 15625.0 / 83664.0, 69875.0 / 102672.0, -2260.0 / 8211.0, 0.25,
+)  # fmt: skip
+ARK_B = (82889.0 / 524892.0, 0.0, 15625.0 / 83664.0, 69875.0 / 102672.0, -2260.0 / 8211.0, 0.25, 0.0)
+ARK_E = (
+    82889.0 / 524892.0 - 4586570599.0 / 29645900160.0, 0.0, 15625.0 / 83664.0 - 178811875.0 / 945068544.0,
+    69875.0 / 102672.0 - 814220225.0 / 1159782912.0, -2260.0 / 8211.0 + 3700637.0 / 11593932.0,
+    0.25 - 61727.0 / 225920.0, 0.0,
+)  # fmt: skip
 
 # status flags returned by the kernels
 OK, OUTSIDE_BARRIER, NONFINITE = 0, 1, 2
@@ -98,12 +133,13 @@ WORK_T = WorkType(
         ("ddqd", FP), ("alpha", FP), ("dalpha", FP),  # q_d'', alpha (17), alpha'
         ("ex_lo", INT), ("ex_hi", INT),  # y[ex_lo:ex_hi]: computed exactly by the stage, out of the error estimate
         ("acc", FP),  # the acceleration the law's RNEA is evaluated at (alpha', or alpha' + v: velocity limits)
+        ("vs", FP),  # ARK: the implicit stage's velocity (n,), set by the loop
     ]
 )  # fmt: skip
 
 
 @njit(cache=True)
-def _new_work(integrator, y0, ys, k, qp, u, tau_hold, out, rec, ddqd, alpha, dalpha, acc):
+def _new_work(integrator, y0, ys, k, qp, u, tau_hold, out, rec, ddqd, alpha, dalpha, acc, vs):
     r = structref.new(WORK_T)
     r.integrator, r.n, r.ny = integrator, u.size, y0.size
     r.ex_lo, r.ex_hi = 0, 0
@@ -119,6 +155,7 @@ def _new_work(integrator, y0, ys, k, qp, u, tau_hold, out, rec, ddqd, alpha, dal
     r.dqd, r.x2, r.fdis, r.bar = address(out[5]), address(out[6]), address(out[7]), address(out[8])
     r.ka, r.kb = address(out[9]), address(out[10])
     r.ddqd, r.alpha, r.dalpha, r.acc = address(ddqd), address(alpha), address(dalpha), address(acc)
+    r.vs = address(vs)
     return r
 
 
@@ -127,13 +164,14 @@ class Workspace:
 
     def __init__(self, n: int, nq: int, nz: int, integrator: int = INTEG_RK4) -> None:
         ny = 2 * n + nz
-        self.n, self.nz, self.ny = n, nz, ny
+        self.n, self.nz, self.ny, self.integrator = n, nz, ny, integrator
         self.y0, self.ys, self.k = np.zeros(ny), np.zeros(ny), np.zeros((7, ny))
         self.qp, self.u, self.tau_hold = np.zeros(nq), np.zeros(n), np.zeros(n)
         self.out, self.rec = np.zeros((len(OUTPUTS), n)), np.zeros((len(OUTPUTS), n))
         self.ddqd, self.alpha, self.dalpha, self.acc = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+        self.vs = np.zeros(n)
         arrays = (self.y0, self.ys, self.k, self.qp, self.u, self.tau_hold, self.out, self.rec)
-        arrays += (self.ddqd, self.alpha, self.dalpha, self.acc)
+        arrays += (self.ddqd, self.alpha, self.dalpha, self.acc, self.vs)
         self.record = keep(_new_work(integrator, *arrays), arrays)
 
     def set_exact(self, block: slice | None) -> None:
@@ -142,7 +180,8 @@ class Workspace:
         _set_exact(self.record, lo, hi)
 
     def set_integrator(self, integrator: int) -> None:
-        """Switch the stage tableau (RK4 or Dormand-Prince)."""
+        """Switch the stage tableau (RK4, Dormand-Prince or the additive pair)."""
+        self.integrator = integrator
         _set_integrator(self.record, integrator)
 
     def row(self, name: str, *, recorded: bool = True) -> np.ndarray:
@@ -173,6 +212,8 @@ def stage_c(work, s):
     """The node c_s of stage s: the stage's time is t + c_s h."""
     if work.integrator == INTEG_DOPRI5:
         return DP_C[s]
+    if work.integrator == INTEG_ARK:
+        return ARK_C[s]
     return RK_A[s]
 
 
@@ -200,7 +241,9 @@ def stage_state(s, h, work, plant, ddq_prev):
     """Store the previous stage's q'' and form stage s's state and Pinocchio configuration.
 
     RK4 (stages 0-3): y_s = y0 + c_s h k_(s-1). Dormand-Prince (stages 0-6):
-    y_s = y0 + h sum_m a_sm k_m.
+    y_s = y0 + h sum_m a_sm k_m. The additive pair (stages 0-6): q and z as Dormand-Prince's with
+    its explicit tableau, the velocity the loop's implicit solution ``vs`` (stages 1-5); stage 6
+    is y0 + h sum_m b_m k_m.
     """
     y0, ys, k, qp = work.y0, work.ys, work.k, work.qp
     n, ny = work.n, work.ny
@@ -218,6 +261,8 @@ def stage_state(s, h, work, plant, ddq_prev):
                 for m in range(s):
                     acc += DP_A[o + m] * k[m * ny + j]
                 ys[j] = y0[j] + h * acc
+        elif work.integrator == INTEG_ARK:
+            _ark_state(s, h, work, y0, ys, k, n, ny)
         else:
             a = RK_A[s] * h
             for j in range(ny):
@@ -226,6 +271,28 @@ def stage_state(s, h, work, plant, ddq_prev):
     ks = s * ny
     for i in range(n):  # q' is the first slope block
         k[ks + i] = ys[n + i]
+
+
+@njit(cache=True)
+def _ark_state(s, h, work, y0, ys, k, n, ny):
+    """The additive pair's stage s >= 1 (see :func:`stage_state`)."""
+    vs = work.vs
+    if s == 6:
+        for j in range(ny):
+            acc = 0.0
+            for m in range(6):
+                acc += ARK_B[m] * k[m * ny + j]
+            ys[j] = y0[j] + h * acc
+        return
+    o = s * (s - 1) // 2
+    for j in range(ny):
+        if n <= j < 2 * n:
+            ys[j] = vs[j - n]
+        else:
+            acc = 0.0
+            for m in range(s):
+                acc += ARK_AE[o + m] * k[m * ny + j]
+            ys[j] = y0[j] + h * acc
 
 
 @njit(cache=True, inline="always")
@@ -272,7 +339,7 @@ def begin_stage(s, h, work, plant, ddq_prev):
 
 @njit(cache=True)
 def dp_error(h, work, ddq_last, rtol, atol):
-    """Store stage 6's q'' and return (err, j): the Dormand-Prince error estimate's max norm.
+    """Store stage 6's q'' and return (err, j): the Dormand-Prince (or additive pair's) error estimate's max norm.
 
     err = max_j |h sum_m E_m k_mj| / (atol + rtol max(|y0_j|, |y5_j|)), where y5 is the
     candidate new state (stage 6's), and j is the component that attains it. err <= 1
@@ -285,12 +352,13 @@ def dp_error(h, work, ddq_last, rtol, atol):
     err = 0.0
     jmax = 0
     lo, hi = work.ex_lo, work.ex_hi
+    ark = work.integrator == INTEG_ARK
     for j in range(ny):
         if lo <= j < hi:  # computed exactly by the stage kernel
             continue
         acc = 0.0
         for m in range(7):
-            acc += DP_E[m] * k[m * ny + j]
+            acc += (ARK_E[m] if ark else DP_E[m]) * k[m * ny + j]
         sc = atol + rtol * max(abs(y0[j]), abs(ys[j]))
         e = abs(h * acc) / sc
         if not (e <= err):  # NaN counts as the largest

@@ -549,14 +549,15 @@ class Loop:
         io = np.zeros(7, dtype=np.int64)
         io[N.DIO_K], io[N.DIO_K_REC] = rec.k, 1
         rows = np.array([_E1, _KA, _KB], dtype=np.int64)
+        ark = work.integrator == K.INTEG_ARK  # its records: the cubic Hermite part of the extension
         head = (duration, record_dt, hmax, rtol, atol, hmin, int(max_steps), float(self.noise_dt), bad,
                 1 if constrained else 0, 1 if self.stop_unconstrained else 0, duration / 100.0, 500, rows,
-                np.array(K.DP_DENSE))  # fmt: skip
+                np.zeros(7) if ark else np.array(K.DP_DENSE))  # fmt: skip
         ddq0, ddq, scratch = np.array(ddq0, dtype=np.float64), np.zeros(n), np.zeros(n)
         args = (
             *self.stage_args, ddq0, work.record, work.y0, work.ys, work.k, work.rec, ddq, scratch,
             np.zeros((5, ny)), np.zeros(ny), np.zeros(ny), np.zeros_like(work.rec),
-            rec.t, rec.y, rec.out, rec.wn, rec.block_bounds,
+            rec.t, rec.y, rec.out, rec.wn, rec.block_bounds, np.zeros((3, n)), np.zeros((2, n, n)),
         )  # fmt: skip
         run = entry_point(N.dp_run, (fs, io, *head, *args))
         t = 0.0

@@ -32,7 +32,7 @@ from numba import njit, types
 from numba.extending import overload
 
 from ._callback import call_address
-from ._integrate import ABORT, NONFINITE, OUTSIDE_BARRIER, RK4_FINISH, dp_accept, dp_error
+from ._integrate import ABORT, ARK_AI, ARK_GAMMA, INTEG_ARK, NONFINITE, OUTSIDE_BARRIER, RK4_FINISH, dp_accept, dp_error
 from ._records import address
 from .controllers.common import prepare
 from .controllers.law import LawType, law_finish, law_stage
@@ -41,7 +41,7 @@ from .controllers.nn_velocity import NNVLawType, nnv_finish, nnv_prepare
 from .controllers.rbf_blf import RBFLawType, rbf_stage
 
 __all__ = [
-    "TERMS", "dense_coefficients", "dp_run", "dp_stages", "interpolate", "native_kernels", "native_stage",
+    "TERMS", "ark_stages", "dense_coefficients", "dp_run", "dp_stages", "interpolate", "native_kernels", "native_stage",
     "record_row", "rk4_run", "run_stage",
 ]  # fmt: skip
 
@@ -309,6 +309,93 @@ def dp_stages(t, h, bad, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R
     return 0
 
 
+#: the additive pair's simplified Newton iteration: at most this many evaluations per implicit
+#: stage, converged when every correction is under NEWTON_TOL of the error's scale
+NEWTON_ITERATIONS, NEWTON_TOL = 7, 1e-3
+
+
+@njit(cache=True)
+def _ark_jacobian(s, t, h, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, wrec, ddq, av, jw):
+    """d q'' / d q' at stage s's state by one forward difference per joint (the law, the plant, its
+    damping), into jw[0]; jw[1] = (I - h GAMMA J)^-1, the Newton matrix's inverse. Returns a flag."""
+    n = ddq.shape[0]
+    vs, dprev, scratch = wrec.vs, av[1], av[2]
+    jac, winv = jw[0], jw[1]
+    for i in range(n):
+        v = vs[i]
+        dv = 1e-7 * max(1.0, abs(v))
+        vs[i] = v + dv
+        f = run_stage(s, t, h, sys, law, dprev, terms, fns, plant, nominal, qp, dq, acc, u, R, C, scratch)
+        vs[i] = v
+        if (f & NONFINITE) != 0 or aborted(fns, f):
+            return f
+        for r in range(n):
+            jac[r, i] = (scratch[r] - ddq[r]) / dv
+    g = h * ARK_GAMMA
+    for r in range(n):
+        for c in range(n):
+            winv[r, c] = (1.0 if r == c else 0.0) - g * jac[r, c]
+    winv[:, :] = np.linalg.inv(winv)
+    return 0
+
+
+@njit(cache=True)
+def ark_stages(t, h, bad, rtol, atol, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, wrec, ddq, av, jw):
+    """Stages 1-6 of an additive-pair step [t, t + h] (:data:`nlinkbln._integrate.ARK_AI`): each
+    implicit stage's velocity v_s = v0 + h sum_(m<s) ai_sm k_m + h GAMMA q''(stage s at v_s) by a
+    simplified Newton iteration on v_s (its matrix from :func:`_ark_jacobian` at stage 1), the
+    previous stage's v_s its start. ``av`` rows: the right side r, stage s - 1's q'', scratch;
+    ``jw``: the Jacobian and the Newton matrix's inverse. Returns 0 or 16 s + flag as
+    :func:`dp_stages` (a stage that does not converge: 16 s + 0)."""
+    n = ddq.shape[0]
+    y0, ys, k, vs = wrec.y0, wrec.ys, wrec.k, wrec.vs
+    ny = wrec.ny
+    rv, dprev, winv = av[0], av[1], jw[1]
+    g = h * ARK_GAMMA
+    for s in range(1, 7):
+        for i in range(n):
+            dprev[i] = ddq[i]  # stage s - 1's q'' (stored into k by stage s's kernel)
+        if s == 6:
+            f = run_stage(6, t, h, sys, law, dprev, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq)
+            if (f & bad) != 0 or aborted(fns, f):
+                return 16 * s + f
+            return 0
+        o = (s - 1) * (s + 2) // 2
+        for i in range(n):
+            a = 0.0
+            for m in range(s - 1):
+                a += ARK_AI[o + m] * k[m * ny + n + i]
+            a += ARK_AI[o + s - 1] * dprev[i]
+            rv[i] = y0[n + i] + h * a
+            vs[i] = y0[n + i] if s == 1 else ys[n + i]
+        done = False
+        for it in range(NEWTON_ITERATIONS):
+            f = run_stage(s, t, h, sys, law, dprev, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq)
+            if (f & bad) != 0 or aborted(fns, f):
+                return 16 * s + f
+            if s == 1 and it == 0:
+                f = _ark_jacobian(
+                    s, t, h, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, wrec, ddq, av, jw
+                )
+                if f != 0:
+                    return 16 * s + f
+            worst = 0.0
+            for r in range(n):
+                corr = 0.0
+                for c in range(n):
+                    corr -= winv[r, c] * (vs[c] - rv[c] - g * ddq[c])
+                av[2, r] = corr
+                worst = max(worst, abs(corr) / (atol + rtol * abs(vs[r])))
+            if worst <= NEWTON_TOL:
+                done = True
+                break
+            for r in range(n):
+                vs[r] += av[2, r]
+        if not done:
+            return 16 * s
+    return 0
+
+
 @njit(cache=True)
 def dense_coefficients(h, y0, ys, k, w, r):
     """Hairer's continuous extension of the step [t, t + h] just taken (before it is accepted):
@@ -418,8 +505,8 @@ def dp_run(fs, io, duration, record_dt, hmax, rtol, atol, hmin, max_steps, noise
            stop_unconstrained, report_dt, chunk, rows, w,
            sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq0,
            wrec, y0, ys, k, wout, ddq, scratch, coeffs, keep_y, keep_k, keep_rec,
-           rt, ry, rout, rwn, blocks):  # fmt: skip
-    """Dormand-Prince 5(4), the one adaptive loop of :meth:`nlinkbln._loop.Loop.run_adaptive`:
+           rt, ry, rout, rwn, blocks, av, jw):  # fmt: skip
+    """Dormand-Prince 5(4) (or the additive pair, ``wrec.integrator``: :func:`ark_stages`), the one adaptive loop of :meth:`nlinkbln._loop.Loop.run_adaptive`:
     rejection at the barrier, Hairer's PI controller, steps landing on the noise's hold boundaries,
     records from the continuous extension. Runs from the state in ``fs``/``io`` until the run ends
     or ends early (the DP_* code says how; the record that goes with it is written) or ``chunk``
@@ -448,7 +535,11 @@ def dp_run(fs, io, duration, record_dt, hmax, rtol, atol, hmin, max_steps, noise
             h = t_break - t
         for i in range(n):
             ddq[i] = ddq0[i]
-        c = dp_stages(t, h, bad, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq)
+        if wrec.integrator == INTEG_ARK:
+            c = ark_stages(t, h, bad, rtol, atol, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, wrec, ddq,
+                           av, jw)  # fmt: skip
+        else:
+            c = dp_stages(t, h, bad, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq)
         taken += 1
         if c != 0:
             fail, flag = c >> 4, c & 15

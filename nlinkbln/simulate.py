@@ -13,7 +13,7 @@ import numpy as np
 
 from . import _integrate as K
 from ._checks import LIMIT_CHECK_DT, limit_check_times, per_joint, positive_scalar
-from ._cost import DOPRI5_STABILITY, RK4_STABILITY, warn_slow_run  # the stability limits: with the cost estimate
+from ._cost import DOPRI5_STABILITY, RK4_STABILITY, stiff_damping, warn_slow_run  # stability limits, cost, tableau
 from ._loop import Loop, Recorder, bind_law
 from ._numba_cache import compile_seconds
 from ._serial import to_plain
@@ -530,13 +530,21 @@ def _initial_system(
     n = plant.robot.n
     system = build_system(
         plant, controller, reference, duration=duration,
-        integrator=K.INTEG_DOPRI5 if integrator == "adaptive" else K.INTEG_RK4,
+        integrator=_integrator_code(plant, integrator, q0),
     )  # fmt: skip
     y0 = system.work.y0
     y0[:n] = q0
     y0[n : 2 * n] = dq0
     y0[2 * n :] = controller.initial_state(n, q0, dq0)
     return system
+
+
+def _integrator_code(plant: Plant, integrator: str, q0: np.ndarray) -> int:
+    """The workspace's tableau: RK4, Dormand-Prince, or for an adaptive run whose URDF damping is
+    stiff (:func:`~nlinkbln._cost.stiff_damping`) the additive pair with the velocity implicit."""
+    if integrator != "adaptive":
+        return K.INTEG_RK4
+    return K.INTEG_ARK if stiff_damping(plant, q0) else K.INTEG_DOPRI5
 
 
 def _integrate(
