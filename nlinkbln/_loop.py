@@ -268,6 +268,13 @@ class StageCallback:
         raise exc
 
 
+def _ark_scratch(n: int) -> np.ndarray:
+    """The additive pair's rows (:func:`nlinkbln._native_stage.ark_stages`): its Jacobian's age -1 (none yet)."""
+    av = np.zeros((4, n))
+    av[3, 0] = -1.0
+    return av
+
+
 class Loop:
     """The integration loops of one run: fixed-step RK4 and Dormand-Prince 5(4), each written
     once, compiled (:func:`~nlinkbln._native_stage.rk4_run`, :func:`~nlinkbln._native_stage.dp_run`).
@@ -557,7 +564,7 @@ class Loop:
         args = (
             *self.stage_args, ddq0, work.record, work.y0, work.ys, work.k, work.rec, ddq, scratch,
             np.zeros((5, ny)), np.zeros(ny), np.zeros(ny), np.zeros_like(work.rec),
-            rec.t, rec.y, rec.out, rec.wn, rec.block_bounds, np.zeros((3, n)), np.zeros((2, n, n)),
+            rec.t, rec.y, rec.out, rec.wn, rec.block_bounds, _ark_scratch(n), np.zeros((2, n, n)),
         )  # fmt: skip
         run = entry_point(N.dp_run, (fs, io, *head, *args))
         t = 0.0

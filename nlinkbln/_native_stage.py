@@ -32,7 +32,18 @@ from numba import njit, types
 from numba.extending import overload
 
 from ._callback import call_address
-from ._integrate import ABORT, ARK_AI, ARK_GAMMA, INTEG_ARK, NONFINITE, OUTSIDE_BARRIER, RK4_FINISH, dp_accept, dp_error
+from ._integrate import (
+    ABORT,
+    ARK_AI,
+    ARK_E,
+    ARK_GAMMA,
+    INTEG_ARK,
+    NONFINITE,
+    OUTSIDE_BARRIER,
+    RK4_FINISH,
+    dp_accept,
+    dp_error,
+)
 from ._records import address
 from .controllers.common import prepare
 from .controllers.law import LawType, law_finish, law_stage
@@ -41,7 +52,7 @@ from .controllers.nn_velocity import NNVLawType, nnv_finish, nnv_prepare
 from .controllers.rbf_blf import RBFLawType, rbf_stage
 
 __all__ = [
-    "TERMS", "ark_stages", "dense_coefficients", "dp_run", "dp_stages", "interpolate", "native_kernels", "native_stage",
+    "TERMS", "ark_error", "ark_stages", "dense_coefficients", "dp_run", "dp_stages", "interpolate", "native_kernels", "native_stage",
     "record_row", "rk4_run", "run_stage",
 ]  # fmt: skip
 
@@ -310,27 +321,32 @@ def dp_stages(t, h, bad, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R
 
 
 #: the additive pair's simplified Newton iteration: at most this many evaluations per implicit
-#: stage, converged when every correction is under NEWTON_TOL of the error's scale
-NEWTON_ITERATIONS, NEWTON_TOL = 7, 1e-3
+#: stage, converged when every correction is under NEWTON_TOL of the error's scale; its Jacobian is
+#: kept for JACOBIAN_AGE steps unless a stage needed over SLOW_NEWTON evaluations or a step failed
+NEWTON_ITERATIONS, NEWTON_TOL, JACOBIAN_AGE, SLOW_NEWTON = 7, 1e-3, 20, 3
 
 
 @njit(cache=True)
 def _ark_jacobian(s, t, h, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, wrec, ddq, av, jw):
     """d q'' / d q' at stage s's state by one forward difference per joint (the law, the plant, its
-    damping), into jw[0]; jw[1] = (I - h GAMMA J)^-1, the Newton matrix's inverse. Returns a flag."""
+    damping), into jw[0], when the kept one is too old (``av[3, 0]``: its age in steps, < 0: none);
+    jw[1] = (I - h GAMMA J)^-1, the Newton matrix's inverse. Returns a flag."""
     n = ddq.shape[0]
     vs, dprev, scratch = wrec.vs, av[1], av[2]
     jac, winv = jw[0], jw[1]
-    for i in range(n):
-        v = vs[i]
-        dv = 1e-7 * max(1.0, abs(v))
-        vs[i] = v + dv
-        f = run_stage(s, t, h, sys, law, dprev, terms, fns, plant, nominal, qp, dq, acc, u, R, C, scratch)
-        vs[i] = v
-        if (f & NONFINITE) != 0 or aborted(fns, f):
-            return f
-        for r in range(n):
-            jac[r, i] = (scratch[r] - ddq[r]) / dv
+    if av[3, 0] < 0.0 or av[3, 0] >= JACOBIAN_AGE:
+        av[3, 0] = 0.0
+        for i in range(n):
+            v = vs[i]
+            dv = 1e-7 * max(1.0, abs(v))
+            vs[i] = v + dv
+            f = run_stage(s, t, h, sys, law, dprev, terms, fns, plant, nominal, qp, dq, acc, u, R, C, scratch)
+            vs[i] = v
+            if (f & NONFINITE) != 0 or aborted(fns, f):
+                av[3, 0] = -1.0
+                return f
+            for r in range(n):
+                jac[r, i] = (scratch[r] - ddq[r]) / dv
     g = h * ARK_GAMMA
     for r in range(n):
         for c in range(n):
@@ -359,6 +375,8 @@ def ark_stages(t, h, bad, rtol, atol, sys, law, terms, fns, plant, nominal, qp, 
             f = run_stage(6, t, h, sys, law, dprev, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq)
             if (f & bad) != 0 or aborted(fns, f):
                 return 16 * s + f
+            if av[3, 0] >= 0.0:
+                av[3, 0] += 1.0
             return 0
         o = (s - 1) * (s + 2) // 2
         for i in range(n):
@@ -391,9 +409,48 @@ def ark_stages(t, h, bad, rtol, atol, sys, law, terms, fns, plant, nominal, qp, 
                 break
             for r in range(n):
                 vs[r] += av[2, r]
+        if it >= SLOW_NEWTON:
+            av[3, 0] = -1.0  # a new Jacobian for the next step
         if not done:
+            av[3, 0] = -1.0
             return 16 * s
     return 0
+
+
+@njit(cache=True)
+def ark_error(h, wrec, ddq_last, rtol, atol, winv, scratch):
+    """:func:`nlinkbln._integrate.dp_error` for the additive pair, its velocity block filtered by the
+    Newton matrix's inverse (I - h GAMMA J)^-1 (Shampine's estimate for stiff components, as
+    RADAU5's: the damped mode's error decays within the step instead of setting it). Returns (err, j)."""
+    y0, ys, k = wrec.y0, wrec.ys, wrec.k
+    n, ny = wrec.n, wrec.ny
+    for i in range(n):
+        k[6 * ny + n + i] = ddq_last[i]
+    for i in range(n):
+        acc = 0.0
+        for m in range(6):
+            acc += ARK_E[m] * k[m * ny + n + i]
+        scratch[i] = h * acc
+    err, jmax = 0.0, 0
+    lo, hi = wrec.ex_lo, wrec.ex_hi
+    for j in range(ny):
+        if lo <= j < hi:  # computed exactly by the stage kernel
+            continue
+        if n <= j < 2 * n:
+            e = 0.0
+            for c in range(n):
+                e += winv[j - n, c] * scratch[c]
+        else:
+            acc = 0.0
+            for m in range(6):
+                acc += ARK_E[m] * k[m * ny + j]
+            e = h * acc
+        e = abs(e) / (atol + rtol * max(abs(y0[j]), abs(ys[j])))
+        if not (e <= err):  # NaN counts as the largest
+            err, jmax = e, j
+            if not math.isfinite(e):
+                return math.inf, j
+    return err, jmax
 
 
 @njit(cache=True)
@@ -562,7 +619,10 @@ def dp_run(fs, io, duration, record_dt, hmax, rtol, atol, hmin, max_steps, noise
                 break
             h = max(0.25 * h, hmin)
             continue
-        err, comp = dp_error(h, wrec, ddq, rtol, atol)
+        if wrec.integrator == INTEG_ARK:
+            err, comp = ark_error(h, wrec, ddq, rtol, atol, jw[1], av[2])
+        else:
+            err, comp = dp_error(h, wrec, ddq, rtol, atol)
         if not (err <= 1.0):
             rejected += 1
             last_reject = True
