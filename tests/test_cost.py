@@ -1,5 +1,7 @@
 """A run's cost estimated before it starts (issue 33.4): the stiffest velocity mode, URDF damping
-over a light inertia, sets the adaptive step; a run estimated over a minute says so in one line."""
+over a light inertia, sets the explicit adaptive step; a run estimated over a minute says so in one
+line. Such a run now takes the additive pair (tests/test_stiff.py); ``explicit`` keeps it on
+Dormand-Prince (the damping's threshold out of reach), where the estimate is that of its steps."""
 
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ import numpy as np
 import pytest
 
 import nlinkbln as nb
+import nlinkbln._cost as cost_module
 from nlinkbln._cost import RunCostWarning, run_cost, velocity_rate, warn_slow_run
 from nlinkbln.chain import serial_chain_urdf
 
@@ -36,6 +39,12 @@ def _built(spec: str, duration: float) -> tuple:
     return exp, plant, ctrl, ref(0.0, robot.n)[0]
 
 
+@pytest.fixture
+def explicit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """URDF damping never counts as stiff: adaptive runs keep Dormand-Prince."""
+    monkeypatch.setattr(cost_module, "STIFF_DAMPING_RATE", np.inf)
+
+
 def test_the_velocity_rate_is_the_closed_loops_damping_over_the_inertia() -> None:
     one = types.SimpleNamespace(K2=[[5.0]], e2_gain=[1.0])
     rate, j = velocity_rate(np.array([[2.0]]), np.array([3.0]), one)
@@ -51,7 +60,7 @@ def test_the_velocity_rate_is_the_closed_loops_damping_over_the_inertia() -> Non
     assert velocity_rate(M, np.zeros(2), types.SimpleNamespace())[0] == 0.0
 
 
-def test_the_estimate_predicts_the_steps_of_a_damped_light_joint(tmp_path: Path) -> None:
+def test_the_estimate_predicts_the_steps_of_a_damped_light_joint(tmp_path: Path, explicit: None) -> None:
     exp, plant, ctrl, q0 = _built(_chain(tmp_path, 5.0), 0.02)
     cost = run_cost(plant, ctrl, q0, exp.duration)
     assert cost.joint == "j3" and cost.rate > 1e4  # d / I_xx alone is 1e4 1/s
@@ -61,7 +70,7 @@ def test_the_estimate_predicts_the_steps_of_a_damped_light_joint(tmp_path: Path)
     assert 0.5 < (result.steps + result.rejected_steps) / cost.steps < 2.0
 
 
-def test_a_run_estimated_over_a_minute_says_so_once_and_names_the_joint(tmp_path: Path) -> None:
+def test_a_run_estimated_over_a_minute_says_so_once_and_names_the_joint(tmp_path: Path, explicit: None) -> None:
     exp, plant, ctrl, q0 = _built(_chain(tmp_path, 5.0), 1e4)
     with pytest.warns(RunCostWarning) as caught:
         cost = warn_slow_run(plant, ctrl, q0, exp.duration)
@@ -75,7 +84,7 @@ def test_a_run_estimated_over_a_minute_says_so_once_and_names_the_joint(tmp_path
         assert warn_slow_run(plant, ctrl, q0, exp.duration).seconds < 60
 
 
-def test_simulate_warns_before_it_starts(tmp_path: Path) -> None:
+def test_simulate_warns_before_it_starts(tmp_path: Path, explicit: None) -> None:
     exp, *_ = _built(_chain(tmp_path, 5.0), 1e4)
     exp = dataclasses.replace(exp, max_steps=20)  # the warning comes first; the run ends at once
     with pytest.warns(RunCostWarning, match="estimated to take"):
