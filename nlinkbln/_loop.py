@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from . import _cost
 from . import _integrate as K
 from . import _native_stage as N
 from ._io import HeldSigint
@@ -521,6 +522,8 @@ class Loop:
         steps land on the noise's hold boundaries and on the duration. Stage 0 here, the loop
         compiled (:func:`nlinkbln._native_stage.dp_run`); (status, t reached, message)."""
         h = min(self.dt, hmax)
+        if self.work.integrator == K.INTEG_ARK and not self._velocity_stiff(h):
+            self.work.set_integrator(K.INTEG_DOPRI5)  # the law cancels the damping (model-based): explicit
         flag, ddq0 = self.stage(0, 0.0, h, np.zeros(self.n))
         rec.add(0.0, self.work, finite_only=bool(flag & K.NONFINITE))
         if flag & K.NONFINITE:
@@ -531,6 +534,27 @@ class Loop:
         except KeyboardInterrupt:
             return self._interrupted(self.t_reached, rec)
         return self._adaptive_ending(code, t, flag, comp, *settings, rec)
+
+    def _velocity_stiff(self, h: float) -> bool:
+        """Whether the closed loop's velocity Jacobian d q'' / d q' at the start state, by one forward
+        difference per joint through the run's own stage, has a mode faster than the stiff damping's
+        threshold (:data:`nlinkbln._cost.STIFF_DAMPING_RATE`): the plant's damping may be cancelled by
+        the law (a model-based law compensates it), and an explicit step is then cheaper."""
+        n, y0 = self.n, self.work.y0
+        zero = np.zeros(n)
+        flag, base = self.stage(0, 0.0, h, zero)
+        jac = np.zeros((n, n))
+        for i in range(n):
+            v = y0[n + i]
+            dv = 1e-7 * max(1.0, abs(v))
+            y0[n + i] = v + dv
+            f, d = self.stage(0, 0.0, h, zero)
+            y0[n + i] = v
+            flag |= f
+            jac[:, i] = (d - base) / dv
+        if flag & K.NONFINITE or not np.all(np.isfinite(jac)):
+            return True
+        return float(np.max(-np.linalg.eigvals(jac).real)) > _cost.STIFF_DAMPING_RATE
 
     def _adaptive_compiled(
         self,

@@ -502,7 +502,11 @@ def _result(
         compile_seconds=compiling,
         steps=loop.accepted,
         rejected_steps=loop.rejected,
-        versions={**package_versions(), "stages": "native" if loop.native else "python"},
+        versions={
+            **package_versions(),
+            "stages": "native" if loop.native else "python",
+            "tableau": _TABLEAUS[loop.work.integrator],
+        },
         z_final=loop.work.y0[2 * n :].copy(),
     )
 
@@ -539,9 +543,15 @@ def _initial_system(
     return system
 
 
+#: the tableau a result's versions name (``versions["tableau"]``), by the workspace's integrator code
+_TABLEAUS = {K.INTEG_RK4: "rk4", K.INTEG_DOPRI5: "dopri5", K.INTEG_ARK: "ark4(3)6l[2]sa"}
+
+
 def _integrator_code(plant: Plant, integrator: str, q0: np.ndarray) -> int:
     """The workspace's tableau: RK4, Dormand-Prince, or for an adaptive run whose URDF damping is
-    stiff (:func:`~nlinkbln._cost.stiff_damping`) the additive pair with the velocity implicit."""
+    stiff (:func:`~nlinkbln._cost.stiff_damping`) the additive pair with the velocity implicit (which
+    the loop turns back to Dormand-Prince when the closed loop's own velocity Jacobian is not stiff:
+    :meth:`~nlinkbln._loop.Loop._velocity_stiff`)."""
     if integrator != "adaptive":
         return K.INTEG_RK4
     return K.INTEG_ARK if stiff_damping(plant, q0) else K.INTEG_DOPRI5

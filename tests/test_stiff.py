@@ -117,6 +117,7 @@ def test_stiff_damping_is_integrated_implicitly_and_matches_a_tight_explicit_run
     implicit = _run(finger, monkeypatch, explicit=False)
     tight = _run(finger, monkeypatch, explicit=True, rtol=1e-10, atol=1e-12)
     assert implicit.status == tight.status == "completed"
+    assert implicit.versions["tableau"] == "ark4(3)6l[2]sa" and tight.versions["tableau"] == "dopri5"
     bound = 0.05 * rate / cost.DOPRI5_STABILITY
     assert tight.steps > 0.9 * bound  # the explicit run is held at its stability limit
     assert implicit.steps < 0.2 * bound
@@ -145,3 +146,14 @@ def test_an_undamped_robot_keeps_dormand_prince(robot: str) -> None:
     assert not cost.stiff_damping(plant, q0)
     assert _integrator_code(plant, "adaptive", q0) == K.INTEG_DOPRI5
     assert _integrator_code(plant, "rk4", q0) == K.INTEG_RK4
+
+
+def test_a_law_that_cancels_the_damping_keeps_dormand_prince(finger: Path) -> None:
+    """The model-based law compensates the plant's damping (its model knows d): the closed loop's
+    velocity Jacobian is not stiff, so the run stays explicit; state feedback's is (d/M ~ 1e6 1/s)."""
+    for kind, tableau in (("model-based", "dopri5"), ("state-feedback", "ark4(3)6l[2]sa")):
+        exp = dataclasses.replace(nb.Experiment.for_robot(str(finger), controller=kind), duration=0.01)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = exp.run()
+        assert r.status == "completed" and r.versions["tableau"] == tableau, kind
