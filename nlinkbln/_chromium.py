@@ -9,6 +9,7 @@ Linux, and is always stopped when the block ends.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import select
@@ -148,6 +149,12 @@ class Browser:
             text = got["exceptionDetails"].get("exception", {}).get("description") or got["exceptionDetails"]
             raise BrowserError(f"the page's script failed: {text!s:.300}")
         return got.get("result", {}).get("value")
+
+    def kill(self) -> None:
+        """Stop the browser now: a call waiting on it (in another thread) fails at once."""
+        if self._proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self._proc.pid, signal.SIGTERM)
 
     def screenshot(self, fmt: str = "png", quality: int = 92) -> bytes:
         """The page as it is drawn now, as a PNG (``fmt="png"``) or a JPEG of ``quality``."""

@@ -334,6 +334,7 @@ def _add_record(add: Callable[[str, str], argparse.ArgumentParser]) -> None:
         "--size-budget", type=float, default=32.0, metavar="MB",
         help="warn before writing an HTML recording larger than this (default 32 MB)",
     )  # fmt: skip
+    rc.add_argument("--size", metavar="WxH", help="a video's width x height in pixels (default 960x540)")
     rc.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -870,7 +871,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     info = record(
         args.result, args.out, fps=args.fps, speed=args.speed, ghost=not args.no_ghost, visual=args.visual, look=look,
         package_dirs=tuple(args.package_dir or ()), size_budget=int(args.size_budget * 1e6),
-        progress=not args.quiet and sys.stderr.isatty(),
+        progress=not args.quiet and sys.stderr.isatty(), size=args.size,
     )  # fmt: skip
     if info["fallback_links"]:
         _say(

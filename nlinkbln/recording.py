@@ -382,6 +382,7 @@ def record(
     size_budget: int = SIZE_BUDGET,
     progress: bool = False,
     timeout: float = SERVER_TIMEOUT,
+    size: tuple[int, int] | str | None = None,
 ) -> dict[str, Any]:
     """Write ``out``: the result's motion as a meshcat animation (``.html``) or a video rendered
     from it in headless Chromium (``.mp4``, ``.webm``, ``.gif``; see :mod:`nlinkbln.video`).
@@ -407,6 +408,8 @@ def record(
             :class:`RecordingWarning` saying how to make it smaller.
         progress: Show a progress bar over a video's frames.
         timeout: Seconds to wait for the meshcat server.
+        size: A video's (width, height) in pixels, or ``"WxH"`` (default
+            :data:`nlinkbln.video.VIDEO_SIZE`, 960 x 540); an HTML page fills its window.
 
     Returns:
         ``{"frames", "bytes", "seconds", "visual", "fallback_links"}``: ``visual`` is what was
@@ -433,15 +436,20 @@ def record(
             f"out must end in .html, {', '.join(VIDEO_SUFFIXES)}, got {str(out)!r:.120}; name the file by what it is"
         )
     if suffix in VIDEO_SUFFIXES:
-        from .video import check_encoder
+        from .video import VIDEO_SIZE, check_encoder, check_size
 
-        check_encoder(suffix)  # before the work, in one line
+        size = check_size(VIDEO_SIZE if size is None else size)  # before the work, in one line
+        check_encoder(suffix)
+    elif size is not None:
+        raise ConfigurationError(
+            f"size is a video's (.mp4, .webm, .gif); {out.name} is an HTML page that fills its window"
+        )
     html, info = _build(result, fps, speed, ghost, path_line, visual, package_dirs, look, timeout)
     out.parent.mkdir(parents=True, exist_ok=True)
     if suffix in VIDEO_SUFFIXES:
         from .video import render_video
 
-        info.update(render_video(html, out, fps=fps, frames=info["frames"], progress=progress))
+        info.update(render_video(html, out, fps=fps, frames=info["frames"], progress=progress, size=size))
     else:
         _check_size(len(html.encode()), size_budget, out)
         write_atomic(out, lambda fh: fh.write(html), text=True)
@@ -796,7 +804,17 @@ def _deduplicated(commands: list[bytes]) -> dict[str, list[Any]]:
 
 
 _PLAYER = r"""
-var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
+var viewer = (function () {
+  // motion.html#video (the video renderer's page): WebGL without multisampling, which costs a
+  // software rasteriser (SwiftShader) 2-3 times the frame; the viewer's own renderer otherwise
+  var pane = document.getElementById("meshcat-pane");
+  if (!/(?:^#|&)video(?:&|$)/.test(window.location.hash)) return new MeshCat.Viewer(pane);
+  var three = MeshCat.THREE, gl = new three.WebGLRenderer({ antialias: false, alpha: true });
+  gl.shadowMap.enabled = true;
+  gl.shadowMap.type = three.PCFSoftShadowMap;
+  pane.appendChild(gl.domElement);
+  return new MeshCat.Viewer(pane, true, gl);
+})();
 (function () {
   var pane = document.getElementById("meshcat-pane");
   var own = viewer.set_3d_pane_size.bind(viewer);

@@ -384,8 +384,8 @@ def test_a_video_frame_equals_a_screenshot_of_the_page_at_its_time(tmp_path: Pat
     at = _page_screenshot(tmp_path / "m.html", "t=0.5&still", VIDEO_SIZE)
     w, h = VIDEO_SIZE
 
-    def blocks(a: np.ndarray) -> np.ndarray:
-        return a.reshape(h // 8, 8, w // 8, 8, 3).mean(axis=(1, 3))
+    def blocks(a: np.ndarray) -> np.ndarray:  # whole 8 x 8 blocks (540 rows: the last 4 are left out)
+        return a[: h // 8 * 8, : w // 8 * 8].reshape(h // 8, 8, w // 8, 8, 3).mean(axis=(1, 3))
 
     pixels = np.abs(frames[15] - at).max(axis=2)
     same = float(np.abs(blocks(frames[15]) - blocks(at)).max())
@@ -398,6 +398,101 @@ def test_a_video_frame_equals_a_screenshot_of_the_page_at_its_time(tmp_path: Pat
 
 @pytest.mark.browser
 @needs_chromium
+def test_the_video_page_draws_without_multisampling(tmp_path: Path) -> None:
+    """The page the video renderer opens (#still&video) asks WebGL for no multisampling, which
+    costs SwiftShader 2-3 times a frame; opened as a user opens it, the viewer's own renderer
+    (multisampled) draws, and both draw the robot."""
+    from nlinkbln._chromium import headless_browser
+
+    page = tmp_path / "m.html"
+    page.write_text(recording_html(_swing("paper-2dof", 2, 0.2)))
+    got = {}
+    with headless_browser() as browser:
+        for fragment in ("#still", "#still&video"):
+            browser.open(page.resolve().as_uri() + fragment, 480, 270)
+            got[fragment] = browser.evaluate(
+                "new Promise(function (d) { (function w() { if (!window.nlinkbln) return setTimeout(w, 20);"
+                " var gl = viewer.renderer.getContext(); viewer.render();"
+                " d([gl.getContextAttributes().antialias, viewer.renderer.info.render.triangles]); })(); })",
+                await_promise=True,
+            )
+    assert got["#still"][0] is True and got["#still&video"][0] is False, got
+    assert got["#still"][1] == got["#still&video"][1] > 0, got  # the same scene
+
+
+def _rendered(html: str, out: Path, frames: int, renderers: int) -> np.ndarray:
+    from nlinkbln.video import VIDEO_SIZE, render_video
+
+    info = render_video(html, out, fps=30, frames=frames, renderers=renderers)
+    assert info["renderers"] == renderers and info["size"] == VIDEO_SIZE, info
+    return _decoded(out, VIDEO_SIZE)
+
+
+@pytest.mark.browser
+@needs_chromium
+@needs_ffmpeg
+def test_two_renderers_hand_on_the_frames_in_order(tmp_path: Path) -> None:
+    """Two Chromiums drawing alternate frames make the video one draws: every frame k of it is
+    nearer to frame k of the one-renderer video than to frames k - 1 and k + 1 (the motion moves
+    every frame), and as near as the codec allows."""
+    html = recording_html(_swing("paper-2dof", 2, 0.5))
+    one = _rendered(html, tmp_path / "one.mp4", 16, 1)
+    two = _rendered(html, tmp_path / "two.mp4", 16, 2)
+    assert one.shape == two.shape and one.shape[0] == 16
+
+    def gap(a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.abs(a - b).mean())
+
+    for k in range(16):
+        same = gap(two[k], one[k])
+        assert same < 1.0, (k, same)
+        for j in (k - 1, k + 1):
+            if 0 <= j < 16:
+                assert gap(two[k], one[j]) > 2 * same, (k, j, same, gap(two[k], one[j]))
+
+
+@pytest.mark.browser
+@needs_chromium
+@needs_ffmpeg
+def test_a_failing_renderer_stops_the_video_and_every_renderer(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A renderer whose screenshot fails (the third it takes) ends the video in one VideoError:
+    no file, no part file, no renderer thread left; Ctrl-C while the frames are taken does the
+    same with a KeyboardInterrupt."""
+    import threading
+
+    from nlinkbln import video
+    from nlinkbln._chromium import Browser, BrowserError
+
+    html = recording_html(_swing("paper-2dof", 2, 0.5))
+    shots = Browser.screenshot
+    calls = []
+
+    def failing(self: Browser, *args: object, **kw: object) -> bytes:
+        calls.append(1)
+        if len(calls) == 3:
+            raise BrowserError("Chromium: Page.captureScreenshot failed: a test")
+        return shots(self, *args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(Browser, "screenshot", failing)
+    with pytest.raises(video.VideoError, match="could not render m.mp4: Chromium: Page.captureScreenshot failed"):
+        video.render_video(html, tmp_path / "m.mp4", fps=30, frames=16, renderers=2)
+    monkeypatch.setattr(Browser, "screenshot", shots)
+
+    def interrupted(items: object, frames: int, progress: bool) -> object:
+        for k, item in enumerate(items):  # type: ignore[attr-defined]
+            if k == 2:
+                raise KeyboardInterrupt
+            yield item
+
+    monkeypatch.setattr(video, "_bar", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        video.render_video(html, tmp_path / "m.mp4", fps=30, frames=16, renderers=2)
+    assert not list(tmp_path.iterdir())
+    assert not [t.name for t in threading.enumerate() if t.name.startswith("nlinkbln-video-")]
+
+
+@pytest.mark.browser
+@needs_chromium
 @needs_ffmpeg
 @pytest.mark.parametrize("suffix", [".webm", ".gif"])
 def test_webm_and_gif(tmp_path: Path, suffix: str, capsys: pytest.CaptureFixture[str]) -> None:
@@ -405,9 +500,34 @@ def test_webm_and_gif(tmp_path: Path, suffix: str, capsys: pytest.CaptureFixture
     out = tmp_path / f"m{suffix}"
     assert main(["record", str(path), "--out", str(out), "--fps", "20", "--quiet"]) == 0
     assert "5 frames" in capsys.readouterr().out
-    w = 640 if suffix == ".gif" else 1280
+    w = 640 if suffix == ".gif" else 960
     assert _decoded(out, (w, w * 9 // 16)).shape[0] == 5
     assert not list(tmp_path.glob(".*part*"))
+
+
+@pytest.mark.browser
+@needs_chromium
+@needs_ffmpeg
+def test_a_video_of_the_size_asked(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--size 320x180 makes a 320 x 180 video (ffmpeg decodes 5 frames of that size, and nothing
+    left over); a size that is not two even numbers in range, or a size for an HTML page, is one
+    line and exit 2 before any work."""
+    path = _swing("paper-2dof", 2, 0.2).save(tmp_path / "r.npz")
+    out = tmp_path / "m.mp4"
+    assert main(["record", str(path), "--out", str(out), "--fps", "20", "--size", "320x180", "--quiet"]) == 0
+    capsys.readouterr()
+    frames = _decoded(out, (320, 180))
+    assert frames.shape == (5, 180, 320, 3) and frames.std() > 1.0  # a picture, not a blank
+    for bad in ("321x180", "320", "big", "0x0", "8000x180", "-320x180", "320x180x2"):
+        assert main(["record", str(path), "--out", str(tmp_path / "b.mp4"), f"--size={bad}"]) == 2, bad
+        err = capsys.readouterr().err
+        assert "size must be WIDTHxHEIGHT in even pixels" in err and len(err.strip().splitlines()) == 1, err
+    assert main(["record", str(path), "--out", str(tmp_path / "b.html"), "--size", "320x180"]) == 2
+    err = capsys.readouterr().err
+    assert "size is a video's" in err and len(err.strip().splitlines()) == 1, err
+    assert not list(tmp_path.glob("b.*")) and not list(tmp_path.glob(".*part*"))
+    with pytest.raises(ConfigurationError, match="size must be"):
+        record(path, tmp_path / "b.mp4", size=(320.0, 180))  # type: ignore[arg-type]
 
 
 def test_a_video_without_an_encoder_is_one_line(
