@@ -223,7 +223,7 @@ def announce_compilation() -> Callable[[], None]:
     later runs quiet).
     """
     global _announced
-    from .result import source_hash
+    from ._source import source_hash  # not .result: the kernels sit below the results
 
     marker = cache_root() / f"nlinkbln-{source_hash()}.compiled"
     if _announced or marker.exists():

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
-import hashlib
 import json
 import os
 import zipfile
@@ -17,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from ._io import write_atomic
+from ._source import source_hash
 from .exceptions import ResultFileError
 
 __all__ = ["EARLY_END", "STATUSES", "SimulationResult", "bound_ratio", "package_versions", "source_hash"]
@@ -60,23 +59,6 @@ def package_versions() -> dict[str, str]:
             out[name] = "not installed"
     out["nlinkbln-source"] = source_hash()
     return out
-
-
-@functools.cache
-def source_hash() -> str:
-    """SHA-256 (16 hex digits) of the package's own source and built-in URDFs.
-
-    It changes with any edit of the code, where the version string does not, so caches of
-    runs (``reproduce``, sweeps) key on it.
-    """
-    from .robot import builtin_urdf_dir
-
-    h = hashlib.sha256()
-    pkg = Path(__file__).resolve().parent
-    files = sorted(pkg.rglob("*.py")) + sorted(builtin_urdf_dir().glob("*.urdf"))
-    for f in files:
-        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
-    return h.hexdigest()[:16]
 
 
 def _savez_fast(fh: Any, arrays: dict[str, np.ndarray]) -> None:
@@ -358,6 +340,36 @@ class SimulationResult:
         from ._display import result_html
 
         return result_html(self)
+
+    def show(
+        self,
+        *,
+        out: str | os.PathLike[str] | None = None,
+        max_inline_bytes: int | None = None,
+        display: Any = None,
+        **record_options: Any,
+    ) -> None:
+        """Record this run and show it: in a notebook (Jupyter, JupyterLab, VS Code, Colab) the
+        self-contained recording inline, as a sandboxed ``<iframe srcdoc>`` (no server, no file
+        beside the notebook, nothing fetched); above ``max_inline_bytes`` (default 20 MB), or
+        outside a notebook, the file is kept (``out``, or a new ``nlinkbln-recording-N.html`` in
+        the working folder), offered as a link and its path said.
+
+        Args:
+            out: Where to keep the recording, an ``.html`` file (default: nowhere when it is
+                shown inline).
+            max_inline_bytes: The largest recording shown inline [bytes].
+            display: Shows HTML (default: IPython's ``display`` in a notebook, none elsewhere).
+            record_options: :func:`nlinkbln.recording.record`'s ``fps``, ``speed``, ``ghost``,
+                ``path_line``, ``visual``, ``package_dirs``, ``look``, ``size_budget``.
+
+        Raises:
+            ResultFileError: The run does not name a robot that can be loaded.
+            ConfigurationError: ``max_inline_bytes`` not a whole number >= 0, or a bad option.
+        """
+        from ._recorder import show_result  # the recorder reads a result's arrays, never this module
+
+        show_result(self, out=out, max_inline_bytes=max_inline_bytes, display=display, **record_options)
 
     def _performance(self) -> dict[str, Any]:
         """``{"prescribed_performance": ...}`` for a run with the prescribed-performance barrier (its

@@ -231,3 +231,58 @@ def test_show_outside_a_notebook_writes_the_file_and_says_where(
     assert out.is_file() and capsys.readouterr().out.startswith(f"recording written to {out} (")
     with pytest.raises(nb.ConfigurationError, match="max_inline_bytes must be a whole number of bytes >= 0, got -1"):
         show(run, max_inline_bytes=-1)
+
+
+def test_result_show_is_the_notebook_show(
+    run: nb.SimulationResult, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``result.show()`` draws what ``nlinkbln.notebook.show(result)`` draws (the same page in the
+    iframe, no file left); above its limit it says so and offers the kept file; a video's options
+    or a non-HTML ``out`` are one ConfigurationError."""
+    monkeypatch.chdir(tmp_path)
+    shown: list[str] = []
+    run.show(display=lambda obj: shown.append(obj._repr_html_()), fps=10)
+    show(run, display=lambda obj: shown.append(obj._repr_html_()), fps=10)
+    method, function = (_srcdoc(m) for m in shown)
+    title = re.compile(r"<title>(.*?)</title>")
+    assert title.search(method).group(1) == title.search(function).group(1) == "nlinkbln: state-feedback on paper-2dof"  # type: ignore[union-attr]
+    assert len(method) == len(function)  # the same page (but for the meshcat objects' random ids)
+    assert method.startswith("<!DOCTYPE html>") and list(tmp_path.iterdir()) == []
+    shown.clear()
+    run.show(display=lambda obj: shown.append(obj._repr_html_()), fps=10, max_inline_bytes=1000)
+    (kept,) = list(tmp_path.iterdir())
+    assert "<iframe" not in shown[0] and "above the inline limit of 0.0 MB" in shown[0]
+    assert re.search(rf'href="{kept.name}"', shown[0])
+    for bad in ({"size": (320, 180)}, {"progress": True}, {"out": tmp_path / "m.mp4"}):
+        with pytest.raises(nb.ConfigurationError, match="show draws the HTML recording"):
+            run.show(**bad)  # type: ignore[arg-type]
+
+
+def test_record_takes_the_options_of_the_recorder() -> None:
+    """``nlinkbln.recording.record`` (a result or its path) and the recorder it hands the result
+    to (``_recorder.record_result``, which ``result.show()`` uses) take the same options with the
+    same defaults; ``recording_html`` and ``page_of`` too."""
+    import inspect
+
+    from nlinkbln import _recorder, recording
+
+    def options(f: object, drop: set[str]) -> list[tuple[str, object]]:
+        return [(p.name, p.default) for p in inspect.signature(f).parameters.values() if p.name not in drop]  # type: ignore[arg-type]
+
+    assert options(recording.record, {"result"}) == options(_recorder.record_result, {"res", "where"})
+    assert options(recording.recording_html, {"result"}) == options(_recorder.page_of, {"res", "where"})
+
+
+def test_the_recorder_reads_no_result_module() -> None:
+    """The import cycle result -> recording -> result is gone by design: the recorder
+    (``result.show()``'s) imports no module that imports ``nlinkbln.result``, anywhere in it."""
+    from test_house import import_graph
+
+    g = import_graph()
+    seen, todo = set(), ["nlinkbln._recorder"]
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.add(m)
+            todo.extend(g[m])
+    assert "nlinkbln.result" not in seen and "nlinkbln._recorder" in g["nlinkbln.result"]

@@ -341,7 +341,7 @@ def test_simulate_record_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]
 
 def test_an_unrelated_meshcat_server_is_not_counted(tmp_path: Path) -> None:
     """Issue 9.13: a server this test did not start (reparented away from it) is not ours."""
-    from nlinkbln.recording import _free_port
+    from nlinkbln._recorder import _free_port
 
     pidfile = tmp_path / "pid"
 
