@@ -557,6 +557,24 @@ def _next_step(h, h_nat, err, err_old, last_reject, landing):
     return h_next, max(err, 1e-4)
 
 
+@njit(cache=True, inline="always")
+def _stages(t, h, bad, rtol, atol, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, wrec, ddq, av, jw):
+    """One step's stages by the run's integrator (``wrec.integrator``): the additive pair's
+    (:func:`ark_stages`) or Dormand-Prince's (:func:`dp_stages`); their failure code."""
+    if wrec.integrator == INTEG_ARK:
+        return ark_stages(t, h, bad, rtol, atol, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, wrec,
+                          ddq, av, jw)  # fmt: skip
+    return dp_stages(t, h, bad, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq)
+
+
+@njit(cache=True, inline="always")
+def _error(h, wrec, ddq, rtol, atol, av, jw):
+    """(the step's scaled error, its dominant component) by the run's integrator's embedded pair."""
+    if wrec.integrator == INTEG_ARK:
+        return ark_error(h, wrec, ddq, rtol, atol, jw[1], av[2])
+    return dp_error(h, wrec, ddq, rtol, atol)
+
+
 @njit(cache=True)
 def dp_run(fs, io, duration, record_dt, hmax, rtol, atol, hmin, max_steps, noise, bad, constrained,
            stop_unconstrained, report_dt, chunk, rows, w,
@@ -590,13 +608,9 @@ def dp_run(fs, io, duration, record_dt, hmax, rtol, atol, hmin, max_steps, noise
         landing = t + h >= t_break - 1e-12 * max(1.0, t_break)
         if landing:
             h = t_break - t
-        for i in range(n):
-            ddq[i] = ddq0[i]
-        if wrec.integrator == INTEG_ARK:
-            c = ark_stages(t, h, bad, rtol, atol, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, wrec, ddq,
-                           av, jw)  # fmt: skip
-        else:
-            c = dp_stages(t, h, bad, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, ddq)
+        ddq[:] = ddq0
+        c = _stages(t, h, bad, rtol, atol, sys, law, terms, fns, plant, nominal, qp, dq, acc, u, R, C, wrec, ddq,
+                    av, jw)  # fmt: skip
         taken += 1
         if c != 0:
             fail, flag = c >> 4, c & 15
@@ -619,10 +633,7 @@ def dp_run(fs, io, duration, record_dt, hmax, rtol, atol, hmin, max_steps, noise
                 break
             h = max(0.25 * h, hmin)
             continue
-        if wrec.integrator == INTEG_ARK:
-            err, comp = ark_error(h, wrec, ddq, rtol, atol, jw[1], av[2])
-        else:
-            err, comp = dp_error(h, wrec, ddq, rtol, atol)
+        err, comp = _error(h, wrec, ddq, rtol, atol, av, jw)
         if not (err <= 1.0):
             rejected += 1
             last_reject = True
@@ -637,8 +648,7 @@ def dp_run(fs, io, duration, record_dt, hmax, rtol, atol, hmin, max_steps, noise
             dense_coefficients(h, y0, ys, k, w, coeffs)
         flag = dp_accept(wrec)
         t_old, t = t, t_new
-        for i in range(n):
-            ddq0[i] = ddq[i]
+        ddq0[:] = ddq
         accepted += 1
         if (flag & NONFINITE) != 0:
             if record_row(kk, t, y0, wout, n, True, rt, ry, rout, rwn, blocks):
