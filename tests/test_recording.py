@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import nlinkbln as nb
+from nlinkbln._chromium import FLAGS
 from nlinkbln.cli import main
 from nlinkbln.recording import Look, meshcat_server, record
 
@@ -183,21 +184,10 @@ def _screenshot(
         png.unlink(missing_ok=True)
         cmd = [
             CHROMIUM,
-            "--headless=new",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--enable-unsafe-swiftshader",
-            "--use-angle=swiftshader",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            "--disable-dev-shm-usage",
+            *FLAGS,  # the package's own headless, software-rendered Chromium
             *(["--host-resolver-rules=MAP * ~NOTFOUND"] if offline else []),
             f"--user-data-dir={profile}",
             f"--window-size={window[0]},{window[1]}",
-            "--hide-scrollbars",
             "--virtual-time-budget=3000",
             f"--screenshot={png}",
             html.resolve().as_uri() + (f"#{fragment}" if fragment else ""),
